@@ -1,0 +1,69 @@
+"""Small shared helpers: atomic writes, array checks."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def _atomic(path: str | Path, write) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write bytes to `path` through a temp file in the same folder and an atomic rename."""
+    return _atomic(path, lambda f: f.write(data))
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | Path, obj) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=1, sort_keys=False) + "\n")
+
+
+def atomic_write_npz(path: str | Path, **arrays) -> Path:
+    """np.savez_compressed through a temp file + rename; never leaves a half-written file."""
+    return _atomic(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def check_array(name: str, x, shape: tuple, *, finite: bool = True) -> np.ndarray:
+    """Return `x` as a float array after checking its trailing shape and finiteness.
+
+    `shape` gives trailing dims; None matches any size. Raises ValueError naming `name`.
+    """
+    try:
+        a = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: not a numeric array ({e})") from None
+    if a.ndim < len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape[a.ndim - len(shape):], strict=True)
+    ):
+        want = "(..., " + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains NaN or inf")
+    return a
