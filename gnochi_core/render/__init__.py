@@ -77,6 +77,8 @@ def render_png(path: str | Path, meshes, width: int = 512, height: int = 768,
                 if backend == "blender":
                     raise
                 why = str(e)
-        log.warning("Blender rendering unavailable (%s); using the numpy renderer", why)
+        # bpy simply not installed (the numpy-only runtime) is normal: say so quietly
+        (log.info if "needs the `bpy` module" in why else log.warning)(
+            "Blender rendering unavailable (%s); using the numpy renderer", why)
     write_png(path, render_meshes(meshes, width, height, view, supersample=2))
     return "numpy"

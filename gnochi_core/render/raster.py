@@ -210,7 +210,9 @@ def render_meshes(meshes, width: int = 512, height: int = 768, view=DEFAULT_VIEW
     view: a name in `camera.VIEWS` ('three_quarter' default, 'front', 'side', 'back', 'top') or
     (azimuth_deg, elevation_deg); ignored when `camera` is given (its size must match).
     smooth: interpolated vertex normals (else one normal per face). supersample: render at
-    k times the size and box-filter down (antialiasing; time grows about k^2).
+    k times the size and box-filter down (antialiasing; time grows about k^2). Colours are
+    drawn opaque (alpha is ignored). About 0.3 s for two 28k-triangle bodies at 512x768 on one
+    core, 0.75 s with supersample=2.
     """
     meshes = as_meshes(meshes)
     k = int(supersample)
@@ -237,16 +239,15 @@ def render_meshes(meshes, width: int = 512, height: int = 768, view=DEFAULT_VIEW
 
     # 4. shading of the visible fragments, in linear light.
     f = faces[fid]
+    t = verts[f]
+    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # face normals
+    ray = ((pix % W + 0.5 - 0.5 * W) / cam.focal)[:, None] * cam.right \
+        + ((0.5 * H - pix // W - 0.5) / cam.focal)[:, None] * cam.up + cam.forward
+    facing = np.where(np.sum(n * ray, axis=1) > 0, -1.0, 1.0)[:, None]  # back faces face us too
     if smooth:
         n = (b0[:, None] * normals[f[:, 0]] + b1[:, None] * normals[f[:, 1]]
              + (1.0 - b0 - b1)[:, None] * normals[f[:, 2]])
-    else:
-        t = verts[f]
-        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    ray = ((pix % W + 0.5 - 0.5 * W) / cam.focal)[:, None] * cam.right \
-        + ((0.5 * H - pix // W - 0.5) / cam.focal)[:, None] * cam.up + cam.forward
-    n *= np.where(np.sum(n * ray, axis=1) > 0, -1.0, 1.0)[:, None]  # back faces face us too
+    n *= facing / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     key = -0.40 * cam.right + 0.55 * cam.up - 0.73 * cam.forward
     fill = 0.70 * cam.right + 0.05 * cam.up - 0.71 * cam.forward
     key /= np.linalg.norm(key)
