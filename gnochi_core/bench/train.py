@@ -1,0 +1,117 @@
+"""`gnochi bench train`: cVAE training-step time with the exact-moment L_rec, against dense LBS.
+
+Figures (one thread, default architecture, batch 50, random inputs; the step is the whole
+optimiser step: encoder, decoder, FK, L_rec, KL, backward, Adam):
+
+- ``train_cvae_step``: L_rec by moments (exact, full mesh) vs dense LBS on the full mesh
+- ``train_cvae_step_subset``: dense LBS on a 2,000-vertex subset (approximate) vs the full mesh
+- ``train_capfix_step``: CapFix step (prior + frozen decoder sampling, capsules) vs the same
+  step with the level-batched library FK instead of the per-joint FK loop
+"""
+
+from __future__ import annotations
+
+import os
+
+from .timing import figure, median_time
+
+
+def _cvae_step(bd, rec_method: str, rec_vertices: int = 0):
+    import torch
+
+    from gnochi_core.models.config import CVAEConfig
+    from gnochi_core.models.losses import PairPoser, kl_divergence
+    from gnochi_core.models.nets_torch import CVAENet, gram_schmidt_6d
+
+    torch.manual_seed(0)
+    net = CVAENet(CVAEConfig())
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    poser = PairPoser(bd, rec_method, rec_vertices)
+    B = 50
+    c = gram_schmidt_6d(torch.randn(B, 23, 6))
+    r = gram_schmidt_6d(torch.randn(B, 23, 6))
+    rr = gram_schmidt_6d(torch.randn(B, 6))
+    t = 0.5 * torch.randn(B, 3)
+
+    def step():
+        mu, lv = net.encode(c, r, rr, t)
+        z = mu + torch.exp(0.5 * lv) * torch.randn_like(mu)
+        th, rot, tr = net.decode(c, z)
+        R_hat = poser.rotations(th, rot)
+        G_hat, _ = poser.fk(R_hat, tr)
+        with torch.no_grad():
+            R_gt = poser.rotations(r, rr)
+            G_gt, _ = poser.fk(R_gt, t)
+        rec = poser.rec_error(poser.skin(G_hat), poser.skin(G_gt), R_hat, R_gt)
+        loss = 1e-3 * kl_divergence(mu, lv).mean() + 7.5 * rec.mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def _capfix_step(bd, library_fk: bool):
+    import torch
+
+    from gnochi_core.body import kinematics_torch as KT
+    from gnochi_core.models.config import CapFixConfig, CVAEConfig, PriorConfig
+    from gnochi_core.models.losses import PairPoser, collision_loss, joints_loss
+    from gnochi_core.models.nets_torch import IDENTITY_6D, CapFixNet, CVAENet, VPoserPrior
+
+    torch.manual_seed(0)
+    prior, dec, net = VPoserPrior(PriorConfig()).eval(), CVAENet(CVAEConfig()).eval(), CapFixNet(CapFixConfig())
+    opt = torch.optim.Adam(net.net.parameters(), lr=1e-4)
+    poser = PairPoser(bd)
+    if library_fk:
+        def fk(rot, pelvis):
+            G, j = KT.forward_kinematics(rot, poser.rest, poser.parents)
+            shift = -poser.p0 if pelvis is None else pelvis - poser.p0
+            j = j + shift[..., None, :]
+            return torch.cat([torch.cat([G[..., :3, :3], j[..., None]], -1), G[..., 3:, :]], -2), j
+        poser.fk = fk
+    B = 50
+    hands = torch.tensor(IDENTITY_6D).expand(B, 2, 6)
+
+    def step():
+        with torch.no_grad():
+            c = torch.cat([prior.decode_6d(torch.randn(B, 32)), hands], -2)
+            th, rot, tr = dec.decode(c, torch.randn(B, 128))
+            G_c, _ = poser.pose_c(c)
+            _, j_ref = poser.pose_r(th, rot, tr)
+        th_fix, delta = net(c, th, rot, tr)
+        G_r, j_fix = poser.pose_r(th_fix, rot, tr)
+        loss = (30 * collision_loss(poser.capsule_distance(G_c, G_r), net.D_T).mean()
+                + 0.5 * joints_loss(j_fix, j_ref).mean() + 0.1 * (delta**2).sum((-2, -1)).mean())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    return step
+
+
+def run(repeat: int) -> dict:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    try:
+        import torch
+    except ImportError:
+        return {}
+    from gnochi_core.body.registry import load_body_data
+
+    bd = load_body_data("open")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        moments = median_time(_cvae_step(bd, "moments"), repeat)
+        subset = median_time(_cvae_step(bd, "dense", 2000), repeat)
+        full = median_time(_cvae_step(bd, "dense", 0), max(3, repeat // 2))
+        cf_loop = median_time(_capfix_step(bd, False), repeat)
+        cf_lib = median_time(_capfix_step(bd, True), repeat)
+    finally:
+        torch.set_num_threads(threads)
+    ms = 1e3
+    return {
+        "train_cvae_step": figure(moments * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False),
+        "train_cvae_step_subset": figure(subset * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False),
+        "train_capfix_step": figure(cf_loop * ms, "ms", "library level-batched FK", cf_lib * ms, False),
+    }

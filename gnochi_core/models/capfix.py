@@ -1,0 +1,53 @@
+"""CapFix (paper §4.3) at inference (numpy only).
+
+``CapFix(theta_c_6d, theta_r_6d, r_r_6d, t_r) -> theta_r_fixed_6d``: an MLP on
+(θ_C, θ̂_R, r̂_R, t̂_R) (285 values) predicts Δθ (23 x 6); it is added to θ̂_R in 6D and the
+sum is Gram-Schmidt-normalized. The global rotation r̂_R and translation t̂_R are never changed.
+Shapes as in `cvae`: (..., 23, 6), (..., 23, 6), (..., 6), (..., 3); batch shapes broadcast.
+
+``D_T`` (24, 24) is the capsule tolerance used to train it (saved with the weights).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .arch import capfix_mlps
+from .config import N_REL_JOINTS, THETA_DIM
+from .npnn import MLP, as_float, gram_schmidt_6d
+from .weights_io import Weights
+
+__all__ = ["CapFix"]
+
+
+class CapFix:
+    def __init__(self, weights: Weights, dtype=np.float32):
+        if weights.kind != "capfix":
+            raise ValueError(f"CapFix needs capfix weights, got {weights.kind}")
+        self.config = weights.config
+        self.meta = weights.meta
+        self.dtype = np.dtype(dtype)
+        (prefix, dims, final), = capfix_mlps(self.config)
+        self._net = MLP(weights.arrays, prefix, dims, final, self.config.leaky_slope, dtype)
+        self.D_T = np.asarray(weights.arrays["D_T"], dtype=np.float64)
+        self.D_T.flags.writeable = False
+
+    def delta(self, theta_c_6d, theta_r_6d, r_r_6d, t_r) -> np.ndarray:
+        """The raw offsets Δθ (..., 23, 6)."""
+        c = as_float("theta_c_6d", theta_c_6d, (N_REL_JOINTS, 6), self.dtype)
+        r = as_float("theta_r_6d", theta_r_6d, (N_REL_JOINTS, 6), self.dtype)
+        rr = as_float("r_r_6d", r_r_6d, (6,), self.dtype)
+        t = as_float("t_r", t_r, (3,), self.dtype)
+        lead = np.broadcast_shapes(c.shape[:-2], r.shape[:-2], rr.shape[:-1], t.shape[:-1])
+        x = np.concatenate([
+            np.broadcast_to(c.reshape(c.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
+            np.broadcast_to(r.reshape(r.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
+            np.broadcast_to(rr, lead + (6,)),  # the paper's order: θ_C, θ̂_R, r̂_R, t̂_R
+            np.broadcast_to(t, lead + (3,)),
+        ], axis=-1)
+        return self._net(x).reshape(lead + (N_REL_JOINTS, 6))
+
+    def __call__(self, theta_c_6d, theta_r_6d, r_r_6d, t_r) -> np.ndarray:
+        """Fixed reaction joints θ̂_R + Δθ, Gram-Schmidt-normalized: (..., 23, 6)."""
+        d = self.delta(theta_c_6d, theta_r_6d, r_r_6d, t_r)
+        return gram_schmidt_6d(d + np.asarray(theta_r_6d, dtype=self.dtype))

@@ -1,0 +1,145 @@
+"""`load_models`: the numpy-only inference bundle (prior, cVAE encoder/decoder, CapFix, D_T).
+
+A weights folder (what `gnochi train ... --out W` writes, and what ships in
+``gnochi_core/assets/weights/``) holds::
+
+    prior.npz      the pose prior (kind "prior")
+    cvae.npz       the cVAE of variants b and d (augmented data, L_rec + L_KL)
+    cvae_a.npz     variant a (base pairs only)            - optional, for the ablation
+    cvae_c.npz     variant c (augmented, + L_col)          - optional, for the ablation
+    capfix.npz     CapFix trained on cvae.npz's decoder, with D_T (variant d)
+
+No torch is imported here or by anything this module imports.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .capfix import CapFix
+from .cvae import Decoder, Encoder
+from .prior import PosePrior
+from .weights_io import load_weights
+
+__all__ = ["Models", "load_models", "default_weights_dir", "VARIANT_FILES", "variant_file"]
+
+log = logging.getLogger(__name__)
+
+#: cVAE weights file of each variant (d = b's cVAE + CapFix).
+VARIANT_FILES = {"a": "cvae_a.npz", "b": "cvae.npz", "c": "cvae_c.npz", "d": "cvae.npz"}
+WEIGHTS_ENV = "GNOCHI_WEIGHTS"
+
+
+def default_weights_dir() -> Path:
+    """``$GNOCHI_WEIGHTS`` when set, else the shipped ``gnochi_core/assets/weights``."""
+    env = os.environ.get(WEIGHTS_ENV, "").strip()
+    if env:
+        return Path(env).expanduser()
+    return Path(__file__).resolve().parents[1] / "assets" / "weights"
+
+
+def variant_file(variant: str) -> str:
+    try:
+        return VARIANT_FILES[variant]
+    except KeyError:
+        raise ValueError(f"unknown variant {variant!r}; expected one of a, b, c, d") from None
+
+
+@dataclass(frozen=True)
+class Models:
+    """What inference needs. `capfix` and `prior` are None when the folder has none.
+
+    decoder(theta_c_6d (..., 23, 6), z (..., 128)) -> (theta_r_6d (..., 23, 6), r_r_6d (..., 6),
+    t_r (..., 3)); capfix(theta_c_6d, theta_r_6d, r_r_6d, t_r) -> theta_r_6d (..., 23, 6);
+    prior.energy(axis_angle (..., 21, 3)) -> (...,).
+    """
+
+    decoder: Decoder
+    encoder: Encoder
+    capfix: CapFix | None
+    prior: PosePrior | None
+    variant: str
+    configs: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+    path: str = ""
+
+    @property
+    def D_T(self) -> np.ndarray | None:
+        return None if self.capfix is None else self.capfix.D_T
+
+    @property
+    def latent(self) -> int:
+        return self.decoder.latent
+
+    def react(self, theta_c_6d, z, fix: bool = True):
+        """Decode reactions, then apply CapFix when `fix` (and one is loaded).
+
+        theta_c_6d (..., 23, 6), z (..., latent) -> (theta_r_6d, r_r_6d, t_r) as the decoder.
+        """
+        theta, rot, transl = self.decoder(theta_c_6d, z)
+        if fix and self.capfix is not None:
+            theta = self.capfix(theta_c_6d, theta, rot, transl)
+        return theta, rot, transl
+
+
+def load_models(path_or_dir: str | os.PathLike | None = None, dtype=np.float32,
+                variant: str = "d") -> Models:
+    """Load the numpy inference models from a weights folder (default: `default_weights_dir`).
+
+    variant: 'd' (cvae.npz + capfix.npz; the shipped default), 'b' (cvae.npz, no CapFix),
+    'a' or 'c' (cvae_a.npz / cvae_c.npz, no CapFix). A path to a ``.npz`` cVAE file is also
+    accepted: its folder supplies prior.npz and (variant d) capfix.npz. Results are cached per
+    folder, file times, dtype and variant; treat them as read-only.
+    """
+    variant_file(variant)
+    p = Path(path_or_dir).expanduser() if path_or_dir is not None else default_weights_dir()
+    if p.suffix.lower() == ".npz":
+        folder, cvae_path = p.parent, p
+    else:
+        folder, cvae_path = p, p / variant_file(variant)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"weights folder not found: {folder}; train with `gnochi train "
+                                "prior|cvae|capfix --data D --out W`, or reinstall gnochi")
+    if not cvae_path.is_file():
+        raise FileNotFoundError(f"no cVAE weights for variant {variant}: {cvae_path} is missing; "
+                                f"train it with `gnochi train cvae --variant {'b' if variant == 'd' else variant} "
+                                f"--data D --out {folder}`")
+    files = [cvae_path, folder / "prior.npz", folder / "capfix.npz"]
+    stamps = tuple(f.stat().st_mtime_ns if f.is_file() else 0 for f in files)
+    return _load_cached(str(cvae_path.resolve()), str(folder.resolve()), stamps,
+                        np.dtype(dtype).str, variant)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(cvae_path: str, folder: str, stamps: tuple, dtype: str, variant: str) -> Models:
+    del stamps
+    dt = np.dtype(dtype)
+    folder_p = Path(folder)
+    cw = load_weights(cvae_path, "cvae")
+    configs, meta = {"cvae": cw.config}, {"cvae": cw.meta}
+    prior = None
+    if (folder_p / "prior.npz").is_file():
+        pw = load_weights(folder_p / "prior.npz", "prior")
+        prior = PosePrior(pw, dt)
+        configs["prior"], meta["prior"] = pw.config, pw.meta
+    capfix = None
+    if variant == "d" and (folder_p / "capfix.npz").is_file():
+        fw = load_weights(folder_p / "capfix.npz", "capfix")
+        trained_on = fw.meta.get("cvae_digest")
+        if trained_on and trained_on != cw.digest():
+            log.warning("%s was trained on another cVAE (digest %s, this one is %s); retrain it "
+                        "with `gnochi train capfix`", folder_p / "capfix.npz", trained_on, cw.digest())
+        capfix = CapFix(fw, dt)
+        configs["capfix"], meta["capfix"] = fw.config, fw.meta
+    elif variant == "d":
+        log.warning("%s has no capfix.npz: reactions will not be collision-fixed (variant b); "
+                    "train it with `gnochi train capfix --out %s`", folder_p, folder_p)
+    return Models(decoder=Decoder(cw, dt), encoder=Encoder(cw, dt), capfix=capfix, prior=prior,
+                  variant=variant if variant != "d" or capfix is not None else "b",
+                  configs=configs, meta=meta, path=folder)
