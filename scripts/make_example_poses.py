@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.body.registry import load_body_data
 from gnochi_core.body.model import Body
+from gnochi_core.body.registry import load_body_data
 from gnochi_core.body.rotations import matrix_to_axis_angle, rotation_between_vectors
 from gnochi_core.body.skeleton import JOINT_INDEX, PARENTS
 from gnochi_core.data.posefile import Pose, write_pose

@@ -13,7 +13,7 @@ from gnochi_core.body.registry import load_body_data
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS
 
 # Content hash of the committed asset's arrays. Re-baking on purpose? Update it in the same commit.
-OPEN_BODY_SHA256 = "634a84462279d8a07c97008df64917e9385e67e347528f5ac214c0924fd721f1"
+OPEN_BODY_SHA256 = "7fe8a354c7f530f2a0562dee0f82dacc9dec073b01c5194017962b26dcfb0de5"
 
 
 def content_sha256(d: BodyData) -> str:

@@ -1,0 +1,228 @@
+"""Operators (gnochi.*). Thin: poll checks the context, execute converts through the bridge,
+calls gnochi_core and writes back. Failures are reported and return CANCELLED.
+
+The conditioning armature is only read. The reaction armature's pose bones are the only data
+Generate changes (plus the reaction it creates when none is set); keys are written only by
+Keyframe reaction.
+"""
+
+from __future__ import annotations
+
+import time
+
+from bpy.props import BoolProperty
+from bpy.types import Operator
+
+from . import bridge, session
+
+_MODES = {"OBJECT", "POSE"}
+
+
+def conditioning_of(context):
+    """The conditioning armature: the scene's choice, else the active armature (not the
+    reaction)."""
+    settings = context.scene.gnochi
+    if settings.conditioning is not None:
+        return settings.conditioning
+    obj = context.active_object
+    if obj is not None and obj.type == "ARMATURE" and obj != settings.reaction:
+        return obj
+    return None
+
+
+def _mode_ok(cls, context) -> bool:
+    if context.mode not in _MODES:
+        cls.poll_message_set("Switch to Object or Pose mode")
+        return False
+    return True
+
+
+class GNOCHI_OT_generate_reaction(Operator):
+    """Propose reaction poses for the conditioning armature and pose the reaction with the first"""
+
+    bl_idname = "gnochi.generate_reaction"
+    bl_label = "Generate reaction"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or not _mode_ok(cls, context):
+            return False
+        cond = conditioning_of(context)
+        if cond is None:
+            cls.poll_message_set("Select the conditioning armature (or set it in the GNOCHI panel)")
+            return False
+        if cond == context.scene.gnochi.reaction:
+            cls.poll_message_set("The conditioning and reaction armatures must differ")
+            return False
+        return True
+
+    def execute(self, context):
+        t0 = time.perf_counter()
+        wm = context.window_manager
+        state, settings = wm.gnochi, context.scene.gnochi
+        cond = conditioning_of(context)
+        wm.progress_begin(0, 4)
+        try:
+            # 1. Read the conditioning pose (evaluated; the armature is not written)
+            pose_c, r_c = bridge.read_pose(cond, context.evaluated_depsgraph_get())
+            reaction = settings.reaction
+            if reaction is not None:
+                bridge.bone_map_of(reaction)  # unmapped reaction: fail before generating
+            wm.progress_update(1)
+            # 2. Generate
+            cp = bridge.copilot()
+            reactions = cp.generate(pose_c, n=state.samples, seed=state.seed,
+                                    fix=state.fix_collisions, refine=state.exact_refine)
+            wm.progress_update(2)
+            # 3. The reaction armature, created when missing
+            if reaction is None:
+                reaction = bridge.add_gnochi_body(context, bridge.REACTION_NAME,
+                                                  color=bridge.REACTION_COLOR)
+                settings.reaction = reaction
+            settings.conditioning = cond
+            wm.progress_update(3)
+            # 4. Candidates, and the first one on the reaction (measured a moment later)
+            session.store_candidates(state, pose_c, reactions, cond.name, reaction.name,
+                                     r_c.scale, state.exact_refine)
+            session.show_candidate(context, state, 0)
+            wm.progress_update(4)
+        except (ValueError, FileNotFoundError) as e:
+            state.status = str(e)
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        dt = time.perf_counter() - t0
+        state.status = f"{len(reactions)} candidates in {dt:.2f} s"
+        self.report({"INFO"}, state.status)
+        return {"FINISHED"}
+
+
+class GNOCHI_OT_keyframe_reaction(Operator):
+    """Key the reaction's GNOCHI-driven bones at the current frame"""
+
+    bl_idname = "gnochi.keyframe_reaction"
+    bl_label = "Keyframe reaction"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None or not _mode_ok(cls, context):
+            return False
+        if context.scene.gnochi.reaction is None:
+            cls.poll_message_set("No reaction armature yet: Generate reaction first")
+            return False
+        return True
+
+    def execute(self, context):
+        obj = context.scene.gnochi.reaction
+        frame = context.scene.frame_current
+        try:
+            n = bridge.keyframe_pose(obj, frame)
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Keyed {n} bones of {obj.name!r} at frame {frame}")
+        return {"FINISHED"}
+
+
+class GNOCHI_OT_swap_roles(Operator):
+    """Swap the conditioning and reaction armatures (the candidates are cleared)"""
+
+    bl_idname = "gnochi.swap_roles"
+    bl_label = "Swap roles"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None:
+            return False
+        settings = context.scene.gnochi
+        if conditioning_of(context) is None or settings.reaction is None:
+            cls.poll_message_set("Needs both a conditioning and a reaction armature")
+            return False
+        return True
+
+    def execute(self, context):
+        settings = context.scene.gnochi
+        cond = conditioning_of(context)
+        settings.conditioning, settings.reaction = settings.reaction, cond
+        state = context.window_manager.gnochi
+        state.candidates.clear()
+        state.status = f"Conditioning: {settings.conditioning.name}; reaction: {cond.name}"
+        self.report({"INFO"}, state.status)
+        return {"FINISHED"}
+
+
+class GNOCHI_OT_measure_candidates(Operator):
+    """Measure Inter, min distance and contact of every candidate (about 0.1-2 s each)"""
+
+    bl_idname = "gnochi.measure_candidates"
+    bl_label = "Measure candidates"
+    bl_options = {"REGISTER"}  # the scene is not changed: only the session's readout
+
+    @classmethod
+    def poll(cls, context):
+        if len(context.window_manager.gnochi.candidates) == 0:
+            cls.poll_message_set("No candidates: Generate reaction first")
+            return False
+        return True
+
+    def execute(self, context):
+        wm = context.window_manager
+        state = wm.gnochi
+        n = len(state.candidates)
+        wm.progress_begin(0, n)
+        try:
+            missed = 0
+            for i in range(n):
+                missed += not session.measure_candidate(state, i)
+                wm.progress_update(i + 1)
+            session.measure_shown(context)
+        except (ValueError, FileNotFoundError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        finally:
+            wm.progress_end()
+        if missed:
+            self.report({"WARNING"}, f"{missed} refined candidates can no longer be measured: "
+                                     "generate again")
+        return {"FINISHED"}
+
+
+class GNOCHI_OT_add_body(Operator):
+    """Add the open GNOCHI body: an armature with SMPL's joints and its skinned mesh"""
+
+    bl_idname = "gnochi.add_body"
+    bl_label = "Add GNOCHI body"
+    bl_options = {"REGISTER", "UNDO"}
+
+    with_mesh: BoolProperty(name="Mesh", default=True, description="Add the skinned body mesh")
+
+    @classmethod
+    def poll(cls, context):
+        if context.scene is None:
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Switch to Object mode")
+            return False
+        return True
+
+    def execute(self, context):
+        try:
+            obj = bridge.add_gnochi_body(context, bridge.BODY_NAME,
+                                         context.scene.cursor.location, self.with_mesh)
+        except (ValueError, FileNotFoundError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for o in context.selected_objects:
+            o.select_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+        self.report({"INFO"}, f"Added {obj.name!r}")
+        return {"FINISHED"}
+
+
+classes = (GNOCHI_OT_generate_reaction, GNOCHI_OT_keyframe_reaction, GNOCHI_OT_swap_roles,
+           GNOCHI_OT_measure_candidates, GNOCHI_OT_add_body)

@@ -1,0 +1,65 @@
+"""`gnochi interpolate --pose P --seed-a A --seed-b B --steps K --out O`: a latent filmstrip.
+
+z_a and z_b are the first latents of seeds A and B (as `gnochi generate --seed A` sample 0);
+the K steps slerp between them (t = 0 .. 1). Writes step_NN.json and filmstrip.png.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p):
+    p.add_argument("--pose", required=True, help="conditioning pose file, or a shipped example name")
+    p.add_argument("--seed-a", type=int, required=True)
+    p.add_argument("--seed-b", type=int, required=True)
+    p.add_argument("--steps", type=int, default=8)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--no-fix", dest="fix", action="store_false")
+    p.add_argument("--weights", default=None)
+    p.add_argument("--body", default="open")
+    p.add_argument("--overwrite", action="store_true")
+
+
+def run(args) -> dict:
+    from gnochi_core.cli.generate import prepare_out
+    from gnochi_core.copilot import Copilot
+    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.data.posefile import write_pose
+    from gnochi_core.render import GREEN, PURPLE
+    from gnochi_core.render.grid import render_grid
+    from gnochi_core.render.png import write_png
+
+    if not 2 <= args.steps <= 64:
+        raise ValueError(f"--steps must be between 2 and 64, got {args.steps}")
+    pose_c = resolve_pose(args.pose)
+    cp = Copilot.from_files(body=args.body, weights=args.weights)
+    z_a = cp.sample_latents(1, args.seed_a)[0]
+    z_b = cp.sample_latents(1, args.seed_b)[0]
+    ts = np.linspace(0.0, 1.0, args.steps)
+    names = [f"step_{i:02d}.json" for i in range(args.steps)] + ["filmstrip.png"]
+    prepare_out(args.out, names, args.overwrite)
+    zs = np.stack([Copilot.interpolate(z_a, z_b, t) for t in ts])
+    aa, tr = cp.decode_poses(pose_c, zs, fix=args.fix)
+    oc = cp.body.forward(pose_c.axis_angle, pose_c.transl)
+    mesh_c = {"vertices": oc.vertices, "faces": cp.body.faces, "color": PURPLE}
+    scenes, steps = [], []
+    from gnochi_core.data.posefile import Pose
+
+    for i, t in enumerate(ts):
+        pose = Pose(aa[i], tr[i], body=pose_c.body)
+        write_pose(args.out / f"step_{i:02d}.json", pose)
+        vr = cp.body.forward(aa[i], tr[i]).vertices
+        scenes.append([mesh_c, {"vertices": vr, "faces": cp.body.faces, "color": GREEN}])
+        steps.append({"t": float(t), "file": f"step_{i:02d}.json"})
+    img = render_grid(scenes, ncols=args.steps, labels=[f"t={t:.2f}" for t in ts], shared_camera=True)
+    write_png(args.out / "filmstrip.png", img)
+    return {"pose": str(args.pose), "seed_a": args.seed_a, "seed_b": args.seed_b,
+            "steps": steps, "png": str(args.out / "filmstrip.png"), "out": str(args.out)}
+
+
+def format_text(r: dict) -> str:
+    return (f"{len(r['steps'])} steps from seed {r['seed_a']} to seed {r['seed_b']} on {r['pose']}\n"
+            f"wrote {r['out']}/step_*.json and {r['png']}")

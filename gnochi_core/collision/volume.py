@@ -1,0 +1,523 @@
+"""Intersection volume, IoU, min surface distance and self-intersection of posed meshes.
+
+All volumes live on one voxel lattice anchored at the world origin: voxel centres at
+``((i + 0.5) h, (j + 0.5) h, (k + 0.5) h)`` with ``h = voxel`` (5 mm by default, DESIGN.md's
+"<= 5 mm"). A centre is *inside* a mesh when the mesh's winding number there is > 0.
+
+The fast path never builds the 3D grid. For each lattice column (a vertical line at a voxel
+centre's x, z) it finds every triangle the line crosses, with the crossing height and sign
+(+1 where the triangle faces up, -1 where it faces down). For a closed mesh the winding
+number at a height y is the sum of the signs above y, an exact integer: this *is* the winding
+number, computed by signed ray crossings instead of solid angles. Sorting a column's
+crossings gives intervals of constant winding number, and the voxel centres inside an
+interval are counted in closed form. The work is proportional to the crossings (about two per
+column a body covers), not to the voxels, so no culling is needed and nothing is
+approximated: the count equals a dense grid of exact winding-number tests
+(`intersection_volume_reference` does that dense grid with libigl's fast winding number, and
+tests check that the two agree).
+
+Ties are broken by a symbolic perturbation of the column, ``(x, z) + (eps, eps**2)``, applied
+through edge functions computed once per undirected edge (lower vertex index first), so two
+triangles sharing an edge always agree on which side the column passes: a watertight mesh is
+crossed exactly once per sheet, even where a column runs through an edge or a vertex.
+
+Shapes: vertices (V, 3) metres, faces (F, 3) int, outward-oriented (the body asset's are).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "VOXEL", "Crossings", "mesh_volume", "column_crossings", "winding_numbers",
+    "intersection_volume_crossings",
+    "intersection_volume", "intersection_volume_reference", "iou", "min_surface_distance",
+    "min_surface_distance_reference", "self_intersection_volume",
+    "self_intersection_volume_reference", "lattice_points", "interior_points",
+]  # fmt: skip
+
+#: Default voxel edge (m): DESIGN.md asks for a grid of <= 5 mm.
+VOXEL = 0.005
+
+
+def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise ValueError(f"vertices must be (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must be (F, 3), got {f.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError("vertices contain NaN or inf")
+    return v, f
+
+
+def _voxel(voxel: float) -> float:
+    h = float(voxel)
+    if not (h > 0 and np.isfinite(h)):
+        raise ValueError(f"voxel must be a positive length in metres, got {voxel!r}")
+    return h
+
+
+def mesh_volume(vertices, faces) -> float:
+    """Enclosed volume (m^3) of a closed, outward-oriented mesh by the divergence theorem.
+
+    Exact for the mesh (it integrates the winding number, so a self-overlapping posed mesh
+    counts its doubly covered volume twice)."""
+    v, f = _mesh(vertices, faces)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    o = v.mean(0)  # centre first: keeps the triple products well conditioned
+    return float(np.einsum("ij,ij->", a - o, np.cross(b - o, c - o)) / 6.0)
+
+
+# --------------------------------------------------------------------------- crossings
+_KEY_OFF = 1 << 20  # lattice column keys: (i + OFF) * 2^21 + (k + OFF), |i|, |k| < 2^20
+
+
+def _column_key(i: np.ndarray, k: np.ndarray) -> np.ndarray:
+    return ((i + _KEY_OFF) << 21) + (k + _KEY_OFF)
+
+
+@dataclass(frozen=True)
+class Crossings:
+    """Where a mesh crosses the vertical lattice lines (voxel edge h).
+
+    col (M,) int64 global column keys (`column_xz` decodes them), y (M,) float64 crossing
+    heights, sign (M,) int8 (+1 up-facing, -1 down-facing), face (M,) int64 the triangle.
+    Crossings of two meshes on the same h can be merged (`intersection_volume_crossings`).
+    """
+
+    h: float
+    col: np.ndarray
+    y: np.ndarray
+    sign: np.ndarray
+    face: np.ndarray
+
+    def column_xz(self, col: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centre coordinates (x, z) of column keys."""
+        i = (col >> 21) - _KEY_OFF
+        k = (col & ((1 << 21) - 1)) - _KEY_OFF
+        return (i + 0.5) * self.h, (k + 0.5) * self.h
+
+
+def _window(lo_xz, hi_xz, h: float) -> tuple[int, int, int, int]:
+    """Columns whose centres lie in the closed rectangle [lo, hi] (x, z)."""
+    i0 = int(np.ceil(lo_xz[0] / h - 0.5))
+    i1 = int(np.floor(hi_xz[0] / h - 0.5))
+    k0 = int(np.ceil(lo_xz[1] / h - 0.5))
+    k1 = int(np.floor(hi_xz[1] / h - 0.5))
+    return i0, k0, max(i1 - i0 + 1, 0), max(k1 - k0 + 1, 0)
+
+
+def _vertical_hits(v: np.ndarray, ft: np.ndarray, px: np.ndarray, pz: np.ndarray):
+    """Which triangles ft (N, 3) the vertical lines through (px, pz) (N,) cross.
+
+    Returns (hit mask (N,), crossing heights (H,), signs (H,) int8: +1 where the triangle
+    faces up). Edge functions are computed on undirected edges (lower vertex index first) so
+    neighbours agree bit for bit, and an exact zero takes the sign of the symbolic
+    perturbation (x, z) + (eps, eps^2): every sheet of a watertight mesh is crossed once."""
+    X, Y, Z = v[:, 0], v[:, 1], v[:, 2]
+    e_val, e_sgn = [], []
+    for a_, b_ in ((0, 1), (1, 2), (2, 0)):
+        u, w = ft[:, a_], ft[:, b_]
+        flip = u > w
+        lo, hi = np.where(flip, w, u), np.where(flip, u, w)
+        dx, dz = X[hi] - X[lo], Z[hi] - Z[lo]
+        e = dx * (pz - Z[lo]) - dz * (px - X[lo])
+        # the derivative of e along (eps, eps^2): -dz first, then dx
+        tie = np.where(dz != 0, -np.sign(dz), np.sign(dx))
+        s = np.where(e != 0, np.sign(e), tie)
+        d = np.where(flip, -1.0, 1.0)
+        e_val.append(e * d)
+        e_sgn.append(s * d)
+    s0, s1, s2 = e_sgn
+    hit = (s0 == s1) & (s1 == s2) & (s0 != 0)
+    e_ab, e_bc, e_ca = (e[hit] for e in e_val)
+    area2 = e_ab + e_bc + e_ca
+    ok = area2 != 0  # only a degenerate (zero-area) projection: never crossed after perturbing
+    hit[np.flatnonzero(hit)[~ok]] = False
+    ft, e_ab, e_bc, e_ca, area2 = ft[hit], e_ab[ok], e_bc[ok], e_ca[ok], area2[ok]
+    # barycentric weight of a vertex = edge function of the opposite edge / twice the area
+    y = (e_bc * Y[ft[:, 0]] + e_ca * Y[ft[:, 1]] + e_ab * Y[ft[:, 2]]) / area2
+    # all edge functions > 0: counter-clockwise in (x, z), i.e. the normal points down
+    sign = np.where(s0[hit] > 0, -1, 1).astype(np.int8)
+    return hit, y, sign
+
+
+def column_crossings(vertices, faces, voxel: float = VOXEL, window=None) -> Crossings:
+    """Every crossing of the mesh with the vertical lattice lines of a window.
+
+    window: ((x_lo, z_lo), (x_hi, z_hi)) metres, or None for the mesh's own xz bounds.
+    """
+    v, f = _mesh(vertices, faces)
+    h = _voxel(voxel)
+    if window is None:
+        window = (v[:, [0, 2]].min(0), v[:, [0, 2]].max(0))
+    i0, k0, ni, nk = _window(np.asarray(window[0], float), np.asarray(window[1], float), h)
+    empty = Crossings(h, np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int8),
+                      np.zeros(0, np.int64))  # fmt: skip
+    if ni == 0 or nk == 0 or len(f) == 0:
+        return empty
+    fx, fz = v[f, 0], v[f, 2]
+    # 1. The columns each triangle's xz bounding box holds, clipped to the window.
+    ci0 = np.maximum(np.ceil(fx.min(1) / h - 0.5).astype(np.int64), i0)
+    ci1 = np.minimum(np.floor(fx.max(1) / h - 0.5).astype(np.int64), i0 + ni - 1)
+    ck0 = np.maximum(np.ceil(fz.min(1) / h - 0.5).astype(np.int64), k0)
+    ck1 = np.minimum(np.floor(fz.max(1) / h - 0.5).astype(np.int64), k0 + nk - 1)
+    cni, cnk = ci1 - ci0 + 1, ck1 - ck0 + 1
+    cnt = np.where((cni > 0) & (cnk > 0), cni * cnk, 0)
+    keep = np.flatnonzero(cnt)
+    if keep.size == 0:
+        return empty
+    cnt = cnt[keep]
+    # 2. One candidate (triangle, column) per box cell.
+    tri = np.repeat(keep, cnt)
+    start = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    off = np.arange(tri.size, dtype=np.int64) - start
+    w = cnk[tri]
+    ci = ci0[tri] + off // w
+    ck = ck0[tri] + off % w
+    px, pz = (ci + 0.5) * h, (ck + 0.5) * h
+    hit, y, sign = _vertical_hits(v, f[tri], px, pz)
+    return Crossings(h, _column_key(ci[hit], ck[hit]), y, sign, tri[hit])
+
+
+def winding_numbers(points, vertices, faces, cell: float = 0.01) -> np.ndarray:
+    """Exact winding numbers (N,) int of a closed mesh at arbitrary points, by signed crossings
+    of the upward ray from each point (the same tie rule as the lattice columns).
+
+    Triangles and points are binned on an xz grid of `cell` metres; only pairs sharing a bin
+    are tested."""
+    v, f = _mesh(vertices, faces)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros(len(p), np.int64)
+    if len(p) == 0 or len(f) == 0:
+        return out
+    c = _voxel(cell)
+    fx, fz = v[f, 0], v[f, 2]
+    lo = np.minimum(fx.min(), p[:, 0].min()), np.minimum(fz.min(), p[:, 2].min())
+    bi0 = np.floor((fx.min(1) - lo[0]) / c).astype(np.int64)
+    bi1 = np.floor((fx.max(1) - lo[0]) / c).astype(np.int64)
+    bk0 = np.floor((fz.min(1) - lo[1]) / c).astype(np.int64)
+    bk1 = np.floor((fz.max(1) - lo[1]) / c).astype(np.int64)
+    pi = np.floor((p[:, 0] - lo[0]) / c).astype(np.int64)
+    pk = np.floor((p[:, 2] - lo[1]) / c).astype(np.int64)
+    nk = int(max(bk1.max(), pk.max())) + 1
+    # 1. (bin, triangle) entries, sorted by bin
+    cnk = bk1 - bk0 + 1
+    cnt = (bi1 - bi0 + 1) * cnk
+    tri = np.repeat(np.arange(len(f)), cnt)
+    off = np.arange(tri.size) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    tbin = (bi0[tri] + off // cnk[tri]) * nk + bk0[tri] + off % cnk[tri]
+    order = np.argsort(tbin, kind="stable")
+    tbin, tri = tbin[order], tri[order]
+    # 2. every (point, triangle) pair of a bin
+    pbin = pi * nk + pk
+    first = np.searchsorted(tbin, pbin, "left")
+    n = np.searchsorted(tbin, pbin, "right") - first
+    pt = np.repeat(np.arange(len(p)), n)
+    ti = tri[np.repeat(first, n) + np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)]
+    hit, y, sign = _vertical_hits(v, f[ti], p[pt, 0], p[pt, 2])
+    above = y > p[pt[hit], 1]
+    np.add.at(out, pt[hit][above], sign[above].astype(np.int64))
+    return out
+
+
+def _centres_below(y: np.ndarray, h: float) -> np.ndarray:
+    """Number-line index: lattice centres (j + 0.5) h with j < result lie below y."""
+    return np.ceil(y / h - 0.5).astype(np.int64)
+
+
+def _sorted_events(*crossings: Crossings):
+    """Merge crossings of several meshes (same window) sorted by column, then top to bottom.
+
+    Returns col, y, and one running winding number per mesh *below* each event (the value on
+    the interval from this event down to the next one in the column)."""
+    col = np.concatenate([c.col for c in crossings])
+    y = np.concatenate([c.y for c in crossings])
+    order = np.lexsort((-y, col))
+    col, y = col[order], y[order]
+    winds = []
+    for m, c in enumerate(crossings):
+        d = np.zeros(col.size, np.int64)
+        lo = sum(x.col.size for x in crossings[:m])
+        d[lo:lo + c.col.size] = c.sign
+        winds.append(np.cumsum(d[order]))
+    return col, y, winds
+
+
+def _intervals(col, y, winds, h):
+    """Per interval between consecutive events of one column: (col, upper y, lower y, winds)."""
+    same = col[1:] == col[:-1]
+    if col.size:
+        for w in winds:  # a closed mesh's crossings sum to zero along every column
+            last = np.append(~same, True)
+            if np.any(w[last] != 0):
+                raise ValueError(
+                    "mesh is not closed: a lattice column crosses it an odd or unbalanced number "
+                    "of times; volumes need a watertight, consistently oriented mesh"
+                )
+    idx = np.flatnonzero(same)
+    return col[idx], y[idx], y[idx + 1], [w[idx] for w in winds]
+
+
+def _overlap_window(va: np.ndarray, vb: np.ndarray):
+    lo = np.maximum(va.min(0), vb.min(0))
+    hi = np.minimum(va.max(0), vb.max(0))
+    return lo, hi
+
+
+def intersection_volume(va, fa, vb, fb, voxel: float = VOXEL) -> float:
+    """V(A ∩ B) in m^3: voxel centres where both winding numbers are > 0, times voxel^3.
+
+    va, vb: (V, 3) posed vertices; fa, fb: (F, 3) faces. Exact lattice count (see the module
+    docstring); only columns over the two meshes' xz bounding-box overlap are visited."""
+    va, fa = _mesh(va, fa)
+    vb, fb = _mesh(vb, fb)
+    h = _voxel(voxel)
+    lo, hi = _overlap_window(va, vb)
+    if np.any(lo > hi):
+        return 0.0
+    win = (lo[[0, 2]], hi[[0, 2]])
+    return intersection_volume_crossings(column_crossings(va, fa, h, win),
+                                         column_crossings(vb, fb, h, win))  # fmt: skip
+
+
+def intersection_volume_crossings(ca: Crossings, cb: Crossings) -> float:
+    """V(A ∩ B) in m^3 from the two meshes' crossings (same voxel; any windows)."""
+    if ca.h != cb.h:
+        raise ValueError(f"crossings on different lattices: {ca.h} and {cb.h}")
+    h = ca.h
+    if ca.col.size == 0 or cb.col.size == 0:
+        return 0.0
+    common = np.intersect1d(ca.col, cb.col)
+    ca, cb = (_restrict(c, common) for c in (ca, cb))
+    col, yu, yl, (wa, wb) = _intervals(*_sorted_events(ca, cb), h)
+    both = (wa > 0) & (wb > 0)
+    n = _centres_below(yu[both], h) - _centres_below(yl[both], h)
+    return float(n.sum()) * h**3
+
+
+def _restrict(c: Crossings, cols: np.ndarray) -> Crossings:
+    m = np.isin(c.col, cols, assume_unique=False)
+    return Crossings(c.h, c.col[m], c.y[m], c.sign[m], c.face[m])
+
+
+def lattice_points(lo, hi, voxel: float = VOXEL) -> np.ndarray:
+    """(N, 3) lattice voxel centres inside the closed box [lo, hi] (x-major, then y, then z)."""
+    h = _voxel(voxel)
+    axes = []
+    for a in range(3):
+        j0 = int(np.ceil(lo[a] / h - 0.5))
+        j1 = int(np.floor(hi[a] / h - 0.5))
+        axes.append((np.arange(j0, j1 + 1) + 0.5) * h)
+    g = np.meshgrid(*axes, indexing="ij")
+    return np.stack([x.reshape(-1) for x in g], axis=1)
+
+
+def _inside_fwn(points: np.ndarray, v: np.ndarray, f: np.ndarray, chunk: int = 1 << 20) -> np.ndarray:
+    import igl
+
+    out = np.empty(len(points), bool)
+    for s in range(0, len(points), chunk):
+        q = np.ascontiguousarray(points[s:s + chunk])
+        out[s:s + chunk] = igl.fast_winding_number(v, f, q) > 0.5
+    return out
+
+
+def intersection_volume_reference(va, fa, vb, fb, voxel: float = VOXEL) -> float:
+    """Slow, obvious twin of `intersection_volume`: every lattice centre of the bounding-box
+    overlap tested against both meshes with libigl's fast winding number (> 0.5)."""
+    va, fa = _mesh(va, fa)
+    vb, fb = _mesh(vb, fb)
+    lo, hi = _overlap_window(va, vb)
+    if np.any(lo > hi):
+        return 0.0
+    p = lattice_points(lo, hi, voxel)
+    if len(p) == 0:
+        return 0.0
+    inside = _inside_fwn(p, va, fa)
+    p = p[inside]
+    inside_b = _inside_fwn(p, vb, fb)
+    return float(inside_b.sum()) * _voxel(voxel) ** 3
+
+
+def iou(inter: float, vol_a: float, vol_b: float) -> float:
+    """IoU = V(A∩B) / (V(A) + V(B) - V(A∩B)) (DESIGN.md); 0 when the union is empty."""
+    union = vol_a + vol_b - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+# ---------------------------------------------------------------------- min distance
+def _signed_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Signed distance (m, negative inside) of points to a closed mesh, sign by libigl's exact
+    winding number. (Its FAST_WINDING_NUMBER variant returns magnitudes up to 0.2 mm off
+    |p - closest point|, so the reference does not use it.)"""
+    import igl
+
+    if len(points) == 0:
+        return np.zeros(0)
+    s = igl.signed_distance(np.ascontiguousarray(points), v, f,
+                            igl.SIGNED_DISTANCE_TYPE_WINDING_NUMBER)[0]  # fmt: skip
+    return np.asarray(s, dtype=np.float64)
+
+
+def _unsigned_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    import igl
+
+    if len(points) == 0:
+        return np.zeros(0)
+    tree = igl.AABB()
+    tree.init(v, f)
+    d2 = tree.squared_distance(v, f, np.ascontiguousarray(points))[0]
+    return np.sqrt(np.maximum(np.asarray(d2, dtype=np.float64), 0.0))
+
+
+def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
+    """Smallest surface-to-surface distance (m) between meshes A and B; negative when they
+    intersect: then it is minus the deepest penetration of a vertex of either mesh into the
+    other (the signed distance of A's vertices to B and of B's to A, minimised).
+
+    Apart, it is the vertex-to-surface distance both ways: an upper bound on the true surface
+    distance that misses only edge-edge closest pairs (sub-millimetre on the 1 cm body mesh).
+    Inside tests are exact winding numbers (`winding_numbers`); distances come from libigl's
+    AABB tree. Vertices outside the other mesh's bounding box grown by `margin` are skipped
+    when a closer vertex exists (they are at least `margin` away and not inside)."""
+    va, fa = _mesh(va, fa)
+    vb, fb = _mesh(vb, fb)
+    ways = []
+    for p, v, f in ((va, vb, fb), (vb, va, fa)):
+        lo, hi = v.min(0) - margin, v.max(0) + margin
+        q = p[np.all((p >= lo) & (p <= hi), axis=1)]
+        inside = winding_numbers(q, v, f) > 0 if len(q) else np.zeros(0, bool)
+        ways.append((p, v, f, q, inside))
+    if any(w[4].any() for w in ways):
+        return -max(float(_unsigned_distance(q[ins], v, f).max()) for _, v, f, q, ins in ways
+                    if ins.any())  # fmt: skip
+    best = np.inf
+    for p, v, f, q, _ in ways:
+        d = float(_unsigned_distance(q, v, f).min()) if len(q) else np.inf
+        if d > margin:  # nothing near: no vertex can be skipped
+            d = float(_unsigned_distance(p, v, f).min())
+        best = min(best, d)
+    return best
+
+
+def min_surface_distance_reference(va, fa, vb, fb) -> float:
+    """Slow twin of `min_surface_distance`: libigl's signed distance (sign by winding number)
+    of every vertex both ways, no culling."""
+    va, fa = _mesh(va, fa)
+    vb, fb = _mesh(vb, fb)
+    return float(min(_signed_distance(va, vb, fb).min(), _signed_distance(vb, va, fa).min()))
+
+
+# ------------------------------------------------------------------ self-intersection
+def interior_points(vertices, faces, voxel: float = VOXEL, min_winding: int = 1,
+                    return_winding: bool = False):
+    """(N, 3) lattice voxel centres where the mesh's winding number is >= min_winding
+    (and their winding numbers (N,) when return_winding)."""
+    v, f = _mesh(vertices, faces)
+    h = _voxel(voxel)
+    return _interior_from_crossings(column_crossings(v, f, h), min_winding, return_winding)
+
+
+def _interior_from_crossings(c: Crossings, min_winding: int = 1, return_winding: bool = False):
+    h = c.h
+    empty = (np.zeros((0, 3)), np.zeros(0, np.int64))
+    if c.col.size == 0:
+        return empty if return_winding else empty[0]
+    col, yu, yl, (w,) = _intervals(*_sorted_events(c), h)
+    m = w >= min_winding
+    col, w, ju, jl = col[m], w[m], _centres_below(yu[m], h), _centres_below(yl[m], h)
+    n = ju - jl
+    total = int(n.sum())
+    if total == 0:
+        return empty if return_winding else empty[0]
+    colr = np.repeat(col, n)
+    j = np.repeat(jl, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
+    x, z = c.column_xz(colr)
+    p = np.stack([x, (j + 0.5) * h, z], axis=1)
+    return (p, np.repeat(w, n)) if return_winding else p
+
+
+def _claimants(points: np.ndarray, v: np.ndarray, f: np.ndarray, face_group: np.ndarray,
+               n_groups: int) -> np.ndarray:
+    """(N, G) generalized winding number of each face group's open sub-surface at the points."""
+    import igl
+
+    out = np.zeros((len(points), n_groups))
+    if len(points) == 0:
+        return out
+    q = np.ascontiguousarray(points)
+    for g in range(n_groups):
+        sub = f[face_group == g]
+        if len(sub):
+            out[:, g] = igl.fast_winding_number(v, np.ascontiguousarray(sub), q)
+    return out
+
+
+def _non_adjacent(points, winding, v, f, face_group, adjacency) -> np.ndarray:
+    """Mask of doubly covered points whose covering no single group, or adjacent pair of
+    groups, explains: max over them of the summed group winding numbers < winding - 1/2."""
+    if len(points) == 0:
+        return np.zeros(0, bool)
+    w = _claimants(points, v, f, face_group, adjacency.shape[0])
+    i, j = np.nonzero(np.triu(adjacency, 1))
+    explained = w.max(1)
+    if len(i):
+        explained = np.maximum(explained, (w[:, i] + w[:, j]).max(1))
+    return explained < np.asarray(winding) - 0.5
+
+
+def self_intersection_volume(vertices, faces, face_group, adjacency, voxel: float = VOXEL,
+                             crossings: Crossings | None = None) -> float:
+    """Self-intersection volume (m^3) of one posed body between non-adjacent parts.
+
+    A voxel centre counts when (1) the skin covers it at least twice: the winding number w of
+    the closed skin is >= 2 there (exact, by column crossings; a clean rest mesh has none),
+    and (2) no single face group, and no adjacent pair of groups, explains that covering:
+    with w_g the generalized winding number of group g's open sub-surface (the w_g sum to
+    w), max(w_g, w_g + w_h for adjacent g, h) < w - 1/2. (2) discards overlaps inside one
+    region (toes) and the folds of neighbouring regions (armpit, elbow, hip, knee), which are
+    LBS artefacts of natural bending; what is left is e.g. a hand or forearm sunk into the
+    torso, or one thigh through the other.
+
+    vertices (V, 3); faces (F, 3) of one closed skin (leave out separate shells such as eyes);
+    face_group (F,) ints in [0, G); adjacency (G, G) bool, symmetric, True on the diagonal.
+    crossings: this mesh's `column_crossings` over its whole xz extent, if already computed.
+    """
+    v, f = _mesh(vertices, faces)
+    h = _voxel(voxel)
+    face_group, adjacency = _groups(face_group, adjacency, len(f))
+    c = column_crossings(v, f, h) if crossings is None else crossings
+    p, w = _interior_from_crossings(c, min_winding=2, return_winding=True)
+    return float(_non_adjacent(p, w, v, f, face_group, adjacency).sum()) * h**3
+
+
+def self_intersection_volume_reference(vertices, faces, face_group, adjacency,
+                                       voxel: float = VOXEL) -> float:
+    """Slow twin: every lattice centre of the bounding box, winding number by libigl (>= 1.5)."""
+    import igl
+
+    v, f = _mesh(vertices, faces)
+    h = _voxel(voxel)
+    face_group, adjacency = _groups(face_group, adjacency, len(f))
+    p = lattice_points(v.min(0), v.max(0), h)
+    w = np.concatenate([igl.fast_winding_number(v, f, np.ascontiguousarray(p[s:s + (1 << 20)]))
+                        for s in range(0, len(p), 1 << 20)])  # fmt: skip
+    m = w > 1.5
+    return float(_non_adjacent(p[m], np.rint(w[m]), v, f, face_group, adjacency).sum()) * h**3
+
+
+def _groups(face_group, adjacency, n_faces: int):
+    g = np.asarray(face_group, dtype=np.int64)
+    a = np.asarray(adjacency, dtype=bool)
+    if g.shape != (n_faces,):
+        raise ValueError(f"face_group must be (F,) = ({n_faces},), got {g.shape}")
+    if a.ndim != 2 or a.shape[0] != a.shape[1] or not np.array_equal(a, a.T):
+        raise ValueError(f"adjacency must be a symmetric (G, G) bool matrix, got {a.shape}")
+    if g.size and (g.min() < 0 or g.max() >= a.shape[0]):
+        raise ValueError(f"face_group values must lie in [0, {a.shape[0]})")
+    return g, a

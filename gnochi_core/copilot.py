@@ -1,0 +1,266 @@
+"""The public inference API: given one pose, propose partner poses in close contact (numpy only).
+
+    from gnochi_core.copilot import Copilot
+    from gnochi_core.data.examples import resolve_pose
+
+    cp = Copilot.default()                     # the open body + the shipped weights
+    reactions = cp.generate(resolve_pose("hug_open"), n=8, seed=0)
+    mid = cp.decode(pose_c, Copilot.interpolate(reactions[0].z, reactions[1].z, 0.5))
+
+Pipeline (paper §4.4, plus our exact refine): θ_C and z ~ N(0, I) go into the cVAE decoder,
+giving R relative to C's root; CapFix corrects capsule collisions; the optional exact refine
+runs the SDF penalty resolver on R alone (C held fixed); R is placed back into C's world frame.
+
+Determinism: z comes from ``numpy.random.default_rng(seed)`` (PCG64, the same stream on every
+machine), and the networks are plain float32 numpy, so one (pose_c, seed) gives one answer.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from gnochi_core.body.model import Body
+from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from gnochi_core.data.posefile import Pose
+from gnochi_core.data.relative import from_relative
+
+log = logging.getLogger(__name__)
+
+MAX_SAMPLES = 1000
+
+
+class Reaction:
+    """One proposal: R's world `pose`, its latent `z` (latent,), and diagnostics.
+
+    `prior_energy` is computed with the batch. The contact diagnostics (`min_distance_m`,
+    `contact`, `inter_cm3`, `iou`) are fast numpy estimates (`collision.estimate`) computed on
+    first access, so generation itself stays a few milliseconds.
+    """
+
+    __slots__ = ("index", "z", "pose", "prior_energy", "info", "_diag", "_diag_fn")
+
+    def __init__(self, index: int, z: np.ndarray, pose: Pose, prior_energy: float,
+                 info: dict | None = None, diag_fn=None):
+        self.index, self.z, self.pose = index, z, pose
+        self.prior_energy, self.info = prior_energy, dict(info or {})
+        self._diag, self._diag_fn = None, diag_fn
+
+    def diagnostics(self) -> dict:
+        """{min_distance_m, inter_cm3, iou, contact} estimates against C (cached)."""
+        if self._diag is None:
+            if self._diag_fn is None:
+                raise ValueError("this reaction has no conditioning body to measure against")
+            d = dict(self._diag_fn(self.pose))
+            d["contact"] = bool(d["min_distance_m"] <= 0.01 or d["inter_cm3"] > 0)
+            self._diag = d
+        return self._diag
+
+    @property
+    def min_distance_m(self) -> float:
+        return float(self.diagnostics()["min_distance_m"])
+
+    @property
+    def inter_cm3(self) -> float:
+        return float(self.diagnostics()["inter_cm3"])
+
+    @property
+    def iou(self) -> float:
+        return float(self.diagnostics()["iou"])
+
+    @property
+    def contact(self) -> bool:
+        return bool(self.diagnostics()["contact"])
+
+    def to_dict(self) -> dict:
+        from gnochi_core.data.posefile import pose_to_dict
+
+        return {"index": self.index, "z": self.z.tolist(), "pose": pose_to_dict(self.pose),
+                "inter_cm3": self.inter_cm3, "iou": self.iou, "min_distance_m": self.min_distance_m,
+                "contact": self.contact, "prior_energy": self.prior_energy, **self.info}
+
+
+def _rot6d(mat: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(mat[..., :, :2]).reshape(mat.shape[:-2] + (6,))
+
+
+def _from_6d(x: np.ndarray) -> np.ndarray:
+    from gnochi_core.models.npnn import rot6d_to_matrix
+
+    return rot6d_to_matrix(np.asarray(x, dtype=np.float64))
+
+
+def slerp(z_a: np.ndarray, z_b: np.ndarray, t: float) -> np.ndarray:
+    """Spherical interpolation of two latents; norms stay typical of N(0, I).
+
+    The direction is slerped and the norm interpolated linearly, so t = 0 / 1 give z_a / z_b
+    exactly and the path never dips towards the origin as a straight line would.
+    """
+    a = np.asarray(z_a, dtype=np.float64)
+    b = np.asarray(z_b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"latents must be two vectors of one length, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise ValueError("latents contain NaN or inf")
+    t = float(t)
+    if not np.isfinite(t):
+        raise ValueError("t must be finite")
+    if t == 0.0:
+        return a.copy()
+    if t == 1.0:
+        return b.copy()
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-12 or nb < 1e-12:
+        return (1 - t) * a + t * b
+    ua, ub = a / na, b / nb
+    omega = np.arccos(np.clip(ua @ ub, -1.0, 1.0))
+    if omega < 1e-6:
+        u = (1 - t) * ua + t * ub
+    else:
+        u = (np.sin((1 - t) * omega) * ua + np.sin(t * omega) * ub) / np.sin(omega)
+    u = u / np.linalg.norm(u)
+    return u * ((1 - t) * na + t * nb)
+
+
+class Copilot:
+    """Reaction generation for one body model and one set of weights."""
+
+    def __init__(self, body: Body, models, *, part_sdf=None):
+        self.body = body
+        self.models = models
+        self._part_sdf = part_sdf
+        self._rest_pelvis = body.rest_joints()[0]
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def default(cls) -> "Copilot":
+        """The shipped open body and the shipped weights (variant d: cVAE + CapFix)."""
+        return cls.from_files()
+
+    @classmethod
+    def from_files(cls, body: str = "open", weights=None, variant: str = "d") -> "Copilot":
+        """A user's body ('open', 'smpl' via GNOCHI_SMPL_PATH, or a body/SMPL file) and weights
+        (a folder written by `gnochi train`, or None for the shipped ones)."""
+        from gnochi_core.body.registry import load_body_data
+        from gnochi_core.models.loader import load_models
+
+        return cls(Body(load_body_data(body)), load_models(weights, variant=variant))
+
+    @property
+    def latent(self) -> int:
+        return int(self.models.latent)
+
+    @property
+    def part_sdf(self):
+        if self._part_sdf is None:
+            from gnochi_core.collision.sdf_fast import load_part_sdf
+
+            self._part_sdf = load_part_sdf()
+        return self._part_sdf
+
+    # ------------------------------------------------------------------ API
+    @staticmethod
+    def interpolate(z_a, z_b, t: float) -> np.ndarray:
+        """A latent between z_a (t = 0) and z_b (t = 1), by `slerp`."""
+        return slerp(z_a, z_b, t)
+
+    def sample_latents(self, n: int, seed: int) -> np.ndarray:
+        """(n, latent) latents from N(0, I) for `seed` (PCG64: the same on every machine)."""
+        _check_n(n)
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        return np.random.default_rng(int(seed)).standard_normal((n, self.latent))
+
+    def generate(self, pose_c: Pose, n: int = 8, seed: int = 0, fix: bool = True,
+                 refine: bool = False) -> list[Reaction]:
+        """n reactions to `pose_c` (world). The same (pose_c, seed) gives the same reactions."""
+        z = self.sample_latents(n, seed)
+        return self._react(_check_pose(pose_c), z, fix, refine)
+
+    def decode(self, pose_c: Pose, z, fix: bool = True, refine: bool = False) -> Reaction:
+        """The reaction for one latent z (latent,): the Blender slider's path."""
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (self.latent,):
+            raise ValueError(f"z must have shape ({self.latent},), got {z.shape}")
+        if not np.isfinite(z).all():
+            raise ValueError("z contains NaN or inf")
+        return self._react(_check_pose(pose_c), z[None], fix, refine)[0]
+
+    def decode_poses(self, pose_c: Pose, z, fix: bool = True):
+        """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3))."""
+        pose_c = _check_pose(pose_c)
+        z = np.atleast_2d(np.asarray(z, dtype=np.float64))
+        theta_c = _rot6d(axis_angle_to_matrix(pose_c.axis_angle[1:]))
+        theta, rot, transl = self.models.react(theta_c, z, fix=fix)
+        aa_rel = np.empty((z.shape[0], 24, 3))
+        aa_rel[:, 0] = matrix_to_axis_angle(_from_6d(rot))
+        aa_rel[:, 1:] = matrix_to_axis_angle(_from_6d(theta))
+        return from_relative(aa_rel, np.asarray(transl, dtype=np.float64),
+                             pose_c.axis_angle, pose_c.transl, self._rest_pelvis)
+
+    def measure(self, pose_c: Pose, pose_r: Pose) -> dict:
+        """Fast numpy estimates {min_distance_m, inter_cm3, iou, contact} for any pose of R."""
+        d = dict(self._measure_against(_check_pose(pose_c))(_check_pose(pose_r)))
+        d["contact"] = bool(d["min_distance_m"] <= 0.01 or d["inter_cm3"] > 0)
+        return d
+
+    def prior_energy(self, aa: np.ndarray) -> np.ndarray:
+        """Prior energy of each pose's 21 body joints (NaN without a prior)."""
+        if self.models.prior is None:
+            return np.full(len(aa), np.nan)
+        return np.asarray(self.models.prior.energy(aa[:, 1:22]), dtype=np.float64)
+
+    # ------------------------------------------------------------------ internals
+    def _react(self, pose_c: Pose, z: np.ndarray, fix: bool, refine: bool) -> list[Reaction]:
+        aa_r, tr = self.decode_poses(pose_c, z, fix=fix)
+        infos = [{} for _ in range(len(z))]
+        if refine:
+            aa_r, tr, infos = self._refine(pose_c, aa_r, tr)
+        energy = self.prior_energy(aa_r)
+        measure = self._measure_against(pose_c)
+        return [Reaction(index=i, z=z[i].copy(), pose=Pose(aa_r[i], tr[i], body=pose_c.body),
+                         prior_energy=float(energy[i]), info=infos[i], diag_fn=measure)
+                for i in range(len(z))]
+
+    def _measure_against(self, pose_c: Pose):
+        """A function Pose -> {min_distance_m, inter_cm3, iou} estimates against C (cached C)."""
+        from gnochi_core.collision.estimate import estimate_pair
+
+        cache = {}
+
+        def measure(pose_r: Pose) -> dict:
+            if "c" not in cache:
+                cache["c"] = self.body.forward(pose_c.axis_angle, pose_c.transl)
+            out_r = self.body.forward(pose_r.axis_angle, pose_r.transl)
+            return estimate_pair(self.part_sdf, self.body, cache["c"], out_r)
+
+        return measure
+
+    def _refine(self, pose_c: Pose, aa_r: np.ndarray, tr: np.ndarray):
+        from gnochi_core.collision.resolver import resolve_poses
+
+        out_aa, out_t, infos = [], [], []
+        for a, t in zip(aa_r, tr):
+            res = resolve_poses(self.body, pose_c.axis_angle, pose_c.transl, a, t,
+                                fixed=("a",), sdf=self.part_sdf)
+            out_aa.append(res.aa_b)
+            out_t.append(res.transl_b)
+            infos.append({"refine_steps": int(res.steps)})
+        return np.stack(out_aa), np.stack(out_t), infos
+
+
+def _check_n(n) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
+        raise ValueError(f"the number of samples must be an integer, got {n!r}")
+    if n <= 0:
+        raise ValueError(f"the number of samples must be at least 1, got {n}")
+    if n > MAX_SAMPLES:
+        raise ValueError(f"at most {MAX_SAMPLES} samples per call, got {n}; call again with another seed")
+
+
+def _check_pose(pose_c) -> Pose:
+    if not isinstance(pose_c, Pose):
+        raise ValueError(f"pose_c must be a gnochi_core.data.posefile.Pose, got {type(pose_c).__name__}; "
+                         "read one with gnochi_core.data.posefile.read_pose")
+    return pose_c
