@@ -5,4 +5,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh .venv-run ''
-.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --out out/demo --overwrite
+# CapFix is off and the exact refine on while the shipped weights are interim (see README).
+.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --no-fix --refine --out out/demo --overwrite

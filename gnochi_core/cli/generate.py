@@ -34,11 +34,12 @@ def pair_metrics(body, pose_c, pose_r, mode: str, estimate: dict | None = None) 
     if mode in ("auto", "exact"):
         try:
             from gnochi_core.collision.metrics import check_pair
-        except ImportError as e:
+
+            m = check_pair(body, pose_c, pose_r)
+        except ImportError as e:  # igl is in the [train] extra, not in the numpy-only runtime
             if mode == "exact":
                 raise ValueError(f"--metrics exact needs the [train] extra ({e}); pip install -e '.[train]'") from None
         else:
-            m = check_pair(body, pose_c, pose_r)
             return {k: m[k] for k in ("inter_cm3", "iou", "min_distance_m", "contact")} | {"metrics": "exact"}
     return dict(estimate) | {"metrics": "estimate"}
 
@@ -74,7 +75,7 @@ def run(args) -> dict:
     for r in reactions:
         vr = cp.body.forward(r.pose.axis_angle, r.pose.transl).vertices
         mesh_r = {"vertices": vr, "faces": cp.body.faces, "color": GREEN, "name": "reaction"}
-        est = {"inter_cm3": r.inter_cm3, "iou": float("nan"), "min_distance_m": r.min_distance_m,
+        est = {"inter_cm3": r.inter_cm3, "iou": r.iou, "min_distance_m": r.min_distance_m,
                "contact": r.contact}
         m = pair_metrics(cp.body, pose_c, r.pose, args.metrics, est)
         d = r.to_dict() | m

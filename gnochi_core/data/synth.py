@@ -16,7 +16,7 @@ for both people and randomization ranges. A sample is made in four steps:
 API:
 
 - `archetype_names() -> list[str]`
-- `synthesize(archetype, n, seed=0, *, body=None, resolve=None, ...) -> list[Pair]`
+- `synthesize(archetype, n, seed=0, *, body=None, resolve="auto", ...) -> list[Pair]`
 - `run_synth(...)`: the same, returning a `SynthResult` (pairs, attempts, rejection reasons,
   seconds, diversity); `run_synth_many(archetypes, n, seed)` batches several archetypes
 - `pair_diversity(body, pairs) -> float`: mean pairwise joint distance (m), pair coordinates
@@ -121,17 +121,20 @@ class _BodyPrep:
 
     SURFACE = 700
     REGION = 40
-    SUPPORT = 24
 
     def __init__(self, body):
         from gnochi_core.body.model import Body
 
-        self.body = body if isinstance(body, Body) else Body(body)
-        data = self.body.data
-        if data.capsules is None:
-            raise ValueError("the synthesizer needs a body with capsules (BodyData.capsules); "
-                             "fit them with gnochi_core.collision.capsules.fit_capsules")
+        data = body.data if isinstance(body, Body) else body
+        if data.capsules is None:  # e.g. a user's SMPL: fit the capsule proxies once
+            from gnochi_core.collision.capsules import fit_capsules
+
+            data = data.with_capsules(fit_capsules(data))
+            body = Body(data)
+        self.body = body if isinstance(body, Body) else Body(data)
         self.data = data
+        # the pair files' "body" field: "open", or "smpl" for a user's SMPL model
+        self.body_name = data.kind if data.kind in ("open", "smpl") else "open"
         self.rest_joints = self.body.rest_joints()
         self.rest_vertices = self.body.rest_vertices()
         self.normals = rest_vertex_normals(data)
@@ -142,9 +145,6 @@ class _BodyPrep:
         self.samples = {name: np.resize(idx[_fps(self.rest_vertices[idx], self.REGION)],
                                         self.REGION)
                         for name, idx in self.regions.items()}  # fmt: skip
-        for name in ("left_sole", "right_sole", "buttocks"):
-            idx = self.regions[name]
-            self.samples[name] = idx[_fps(self.rest_vertices[idx], self.SUPPORT)]
         self.limits = load_joint_limits()
         self.mirror = mirror_index()
         from gnochi_core.collision.sdf_exact import mesh_components
@@ -291,7 +291,8 @@ def _finish(prep, arch, aa, tr, mirrored, swapped, seed, index):
             "seed": int(seed), "index": int(index), "attempt": int(index), "contacts": contacts,
             "support": support,
             "mirrored": bool(mirrored), "swapped": bool(swapped)}  # fmt: skip
-    return Pair(Pose(aa[0], tr[0]), Pose(aa[1], tr[1]), "open", meta)
+    name = prep.body_name
+    return Pair(Pose(aa[0], tr[0], name), Pose(aa[1], tr[1], name), name, meta)
 
 
 # ------------------------------------------------------------------------------ checks
