@@ -1,0 +1,132 @@
+"""The Copilot (G6): determinism, interpolation, refine guarantees, CapFix effect, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numpy_only import run_numpy_only
+
+from gnochi_core.copilot import Copilot, slerp
+from gnochi_core.data.examples import resolve_pose
+from gnochi_core.data.posefile import Pose
+
+
+@pytest.fixture(scope="module")
+def cp():
+    return Copilot.default()
+
+
+def _poses(rs):
+    return np.stack([r.pose.axis_angle for r in rs]), np.stack([r.pose.transl for r in rs])
+
+
+def test_deterministic_across_calls_and_processes(cp):
+    pose = resolve_pose("handshake")
+    a = cp.generate(pose, n=3, seed=7)
+    b = cp.generate(pose, n=3, seed=7)
+    for x, y in zip(_poses(a), _poses(b)):
+        np.testing.assert_array_equal(x, y)
+    code = (
+        "import json, numpy as np\n"
+        "from gnochi_core.copilot import Copilot\n"
+        "from gnochi_core.data.examples import resolve_pose\n"
+        "rs = Copilot.default().generate(resolve_pose('handshake'), n=3, seed=7)\n"
+        "print(json.dumps([r.pose.axis_angle.tolist() for r in rs]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    np.testing.assert_allclose(np.array(json.loads(out.stdout)), _poses(a)[0], atol=1e-6)
+    assert not np.allclose(_poses(cp.generate(pose, n=3, seed=8))[0], _poses(a)[0])
+
+
+def test_interpolate_endpoints_and_smooth(cp):
+    pose = resolve_pose("hug_open")
+    za, zb = cp.sample_latents(1, 0)[0], cp.sample_latents(1, 1)[0]
+    np.testing.assert_array_equal(Copilot.interpolate(za, zb, 0.0), za)
+    np.testing.assert_array_equal(Copilot.interpolate(za, zb, 1.0), zb)
+    norms = [np.linalg.norm(slerp(za, zb, t)) for t in np.linspace(0, 1, 9)]
+    assert min(norms) >= 0.9 * min(np.linalg.norm(za), np.linalg.norm(zb))
+    ts = np.linspace(0.0, 1.0, 65)
+    aa, tr = cp.decode_poses(pose, np.stack([slerp(za, zb, t) for t in ts]))
+    joints = np.stack([cp.body.forward(a, t).joints for a, t in zip(aa, tr)])
+    step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max()
+    assert step <= 0.05, f"a 1/64 step moved a joint by {step:.3f} m"
+    end_a, end_b = cp.decode(pose, za), cp.decode(pose, zb)
+    # same latent, float32 networks: batch vs single decode agree to float32 round-off
+    np.testing.assert_allclose(aa[0], end_a.pose.axis_angle, atol=1e-4)
+    np.testing.assert_allclose(aa[-1], end_b.pose.axis_angle, atol=1e-4)
+
+
+def test_refine_guarantees_exact_inter_and_contact(cp):
+    from gnochi_core.collision.metrics import check_pair
+
+    pose = resolve_pose("hug_open")
+    raw = cp.generate(pose, n=2, seed=3, fix=False)
+    refined = cp.generate(pose, n=2, seed=3, fix=False, refine=True)
+    for r0, r1 in zip(raw, refined):
+        before = check_pair(cp.body, pose, r0.pose)
+        after = check_pair(cp.body, pose, r1.pose)
+        assert after["inter_cm3"] <= 1.0
+        if before["contact"]:
+            assert after["min_distance_m"] <= 0.01
+
+
+def test_fix_lowers_mean_inter(cp):
+    from gnochi_core.collision.metrics import check_pair
+
+    inter = {True: [], False: []}
+    for name in ("hug_open", "reach_forward", "dance_frame"):
+        pose = resolve_pose(name)
+        for fix in (True, False):
+            for r in cp.generate(pose, n=3, seed=0, fix=fix):
+                inter[fix].append(check_pair(cp.body, pose, r.pose)["inter_cm3"])
+    assert np.mean(inter[True]) < np.mean(inter[False])
+
+
+def test_estimate_tracks_exact(cp):
+    from gnochi_core.collision.metrics import check_pair
+
+    pose = resolve_pose("hug_open")
+    for r in cp.generate(pose, n=2, seed=0, fix=False):
+        exact = check_pair(cp.body, pose, r.pose)["inter_cm3"]
+        assert abs(r.inter_cm3 - exact) <= 0.05 * exact + 2.0
+
+
+def test_bad_input(cp):
+    pose = resolve_pose("standing")
+    with pytest.raises(ValueError, match="at least 1"):
+        cp.generate(pose, n=0)
+    with pytest.raises(ValueError, match="at most 1000"):
+        cp.generate(pose, n=1001)
+    with pytest.raises(ValueError, match="Pose"):
+        cp.generate({"axis_angle": np.zeros((24, 3))}, n=1)
+    with pytest.raises(ValueError, match="seed"):
+        cp.generate(pose, n=1, seed=-1)
+    z = np.zeros(cp.latent)
+    z[3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        cp.decode(pose, z)
+    with pytest.raises(ValueError, match="shape"):
+        cp.decode(pose, np.zeros(7))
+    with pytest.raises(ValueError, match="NaN"):
+        Pose(np.full((24, 3), np.nan), np.zeros(3))
+
+
+def test_inference_imports_no_torch():
+    r = run_numpy_only(
+        """
+        import sys
+        from gnochi_core.copilot import Copilot
+        from gnochi_core.data.examples import resolve_pose
+        cp = Copilot.default()
+        rs = cp.generate(resolve_pose("hug_open"), n=2, seed=0)
+        rs[0].diagnostics()
+        cp.decode(resolve_pose("hug_open"), Copilot.interpolate(rs[0].z, rs[1].z, 0.5))
+        bad = [m for m in ("torch", "scipy", "igl", "trimesh", "bpy") if m in sys.modules]
+        assert not bad, bad
+        """
+    )
+    assert r.returncode == 0, r.stderr
