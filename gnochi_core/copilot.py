@@ -131,6 +131,7 @@ class Copilot:
         self.models = models
         self._part_sdf = part_sdf
         self._rest_pelvis = body.rest_joints()[0]
+        self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -191,7 +192,10 @@ class Copilot:
         """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3))."""
         pose_c = _check_pose(pose_c)
         z = np.atleast_2d(np.asarray(z, dtype=np.float64))
-        theta_c = _rot6d(axis_angle_to_matrix(pose_c.axis_angle[1:]))
+        key = pose_c.axis_angle.tobytes()
+        if self._theta_c_cache[0] != key:  # the slider re-decodes one C many times
+            self._theta_c_cache = (key, _rot6d(axis_angle_to_matrix(pose_c.axis_angle[1:])))
+        theta_c = self._theta_c_cache[1]
         theta, rot, transl = self.models.react(theta_c, z, fix=fix)
         aa_rel = np.empty((z.shape[0], 24, 3))
         aa_rel[:, 0] = matrix_to_axis_angle(_from_6d(rot))
