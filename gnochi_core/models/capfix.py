@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from .arch import capfix_mlps
-from .config import N_REL_JOINTS, THETA_DIM
-from .npnn import MLP, as_float, gram_schmidt_6d
+from .config import N_REL_JOINTS
+from .npnn import MLP, gram_schmidt_6d, pair_input
 from .weights_io import Weights
 
 __all__ = ["CapFix"]
@@ -34,17 +34,7 @@ class CapFix:
 
     def delta(self, theta_c_6d, theta_r_6d, r_r_6d, t_r) -> np.ndarray:
         """The raw offsets Δθ (..., 23, 6)."""
-        c = as_float("theta_c_6d", theta_c_6d, (N_REL_JOINTS, 6), self.dtype)
-        r = as_float("theta_r_6d", theta_r_6d, (N_REL_JOINTS, 6), self.dtype)
-        rr = as_float("r_r_6d", r_r_6d, (6,), self.dtype)
-        t = as_float("t_r", t_r, (3,), self.dtype)
-        lead = np.broadcast_shapes(c.shape[:-2], r.shape[:-2], rr.shape[:-1], t.shape[:-1])
-        x = np.concatenate([
-            np.broadcast_to(c.reshape(c.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
-            np.broadcast_to(r.reshape(r.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
-            np.broadcast_to(rr, lead + (6,)),  # the paper's order: θ_C, θ̂_R, r̂_R, t̂_R
-            np.broadcast_to(t, lead + (3,)),
-        ], axis=-1)
+        x, lead = pair_input(theta_c_6d, theta_r_6d, r_r_6d, t_r, self.dtype, rot_first=True)
         return self._net(x).reshape(lead + (N_REL_JOINTS, 6))
 
     def __call__(self, theta_c_6d, theta_r_6d, r_r_6d, t_r) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 
 from .arch import cvae_mlps
 from .config import N_REL_JOINTS, THETA_DIM
-from .npnn import MLP, as_float, gram_schmidt_6d
+from .npnn import MLP, as_float, gram_schmidt_6d, pair_input
 from .weights_io import Weights
 
 __all__ = ["Decoder", "Encoder", "load_cvae"]
@@ -89,17 +89,7 @@ class Encoder:
         self._shared, self._mu, self._logvar = m["enc_shared"], m["enc_mu"], m["enc_logvar"]
 
     def __call__(self, theta_c_6d, theta_r_6d, r_r_6d, t_r):
-        c = as_float("theta_c_6d", theta_c_6d, (N_REL_JOINTS, 6), self.dtype)
-        r = as_float("theta_r_6d", theta_r_6d, (N_REL_JOINTS, 6), self.dtype)
-        rr = as_float("r_r_6d", r_r_6d, (6,), self.dtype)
-        t = as_float("t_r", t_r, (3,), self.dtype)
-        lead = np.broadcast_shapes(c.shape[:-2], r.shape[:-2], rr.shape[:-1], t.shape[:-1])
-        x = np.concatenate([
-            np.broadcast_to(c.reshape(c.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
-            np.broadcast_to(r.reshape(r.shape[:-2] + (THETA_DIM,)), lead + (THETA_DIM,)),
-            np.broadcast_to(t, lead + (3,)),  # the paper's order: θ_C, θ_R, t_R, r_R
-            np.broadcast_to(rr, lead + (6,)),
-        ], axis=-1)
+        x, _ = pair_input(theta_c_6d, theta_r_6d, r_r_6d, t_r, self.dtype, rot_first=False)
         h = self._shared(x)
         return self._mu(h), self._logvar(h)
 

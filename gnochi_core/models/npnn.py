@@ -103,3 +103,22 @@ def rot6d_to_matrix(x: np.ndarray) -> np.ndarray:
     g = gram_schmidt_6d(x)
     b1, b2 = g[..., 0::2], g[..., 1::2]
     return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
+
+
+def pair_input(theta_c_6d, theta_r_6d, r_r_6d, t_r, dtype, *, rot_first: bool) -> tuple[np.ndarray, tuple]:
+    """Validate and concatenate (θ_C, θ_R, and R's rotation / translation) into one (..., 285)
+    network input, broadcasting batch shapes. rot_first: r_R before t_R (CapFix's order, §4.3)
+    or after it (the cVAE encoder's order, §4.2). Returns (x, leading batch shape)."""
+    n, d = 23, 23 * 6
+    c = as_float("theta_c_6d", theta_c_6d, (n, 6), dtype)
+    r = as_float("theta_r_6d", theta_r_6d, (n, 6), dtype)
+    rr = as_float("r_r_6d", r_r_6d, (6,), dtype)
+    t = as_float("t_r", t_r, (3,), dtype)
+    lead = np.broadcast_shapes(c.shape[:-2], r.shape[:-2], rr.shape[:-1], t.shape[:-1])
+    tail = [np.broadcast_to(rr, lead + (6,)), np.broadcast_to(t, lead + (3,))]
+    x = np.concatenate([
+        np.broadcast_to(c.reshape(c.shape[:-2] + (d,)), lead + (d,)),
+        np.broadcast_to(r.reshape(r.shape[:-2] + (d,)), lead + (d,)),
+        *(tail if rot_first else tail[::-1]),
+    ], axis=-1)
+    return x, lead
