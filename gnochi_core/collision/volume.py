@@ -375,6 +375,39 @@ def _unsigned_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.n
     return np.sqrt(np.maximum(np.asarray(d2, dtype=np.float64), 0.0))
 
 
+def _longest_edge_at(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(V,) the longest edge at each vertex: every point of its faces lies this close to it."""
+    e = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=-1)  # (F, 3) edge i -> i+1
+    r = np.zeros(len(v))
+    np.maximum.at(r, f.reshape(-1), np.maximum(e, e[:, [2, 0, 1]]).reshape(-1))
+    return r
+
+
+def min_vertex_surface_distance(points, v, f, bound: float = 0.05) -> float:
+    """min over `points` of the exact unsigned distance to the surface (v, f) (m).
+
+    The same value as ``_unsigned_distance(points, v, f).min()``, found on a small part of
+    the mesh. The nearest vertex of the mesh bounds it from above (U). A point whose nearest
+    vertex is farther than U + r (r: the longest edge at any vertex) is farther than U from
+    every face, so it cannot be the minimiser; and the minimiser's closest point lies on a
+    face with a vertex within U + r of it. The AABB tree is built over those faces only.
+    bound: nearest-vertex searches stop there first (the answer does not depend on it)."""
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0 or len(f) == 0:
+        return float("inf")
+    tree = cKDTree(v[np.unique(f)])
+    dvv, _ = tree.query(p, k=1, distance_upper_bound=bound)  # far points cost little
+    if not np.isfinite(dvv).any():
+        dvv, _ = tree.query(p, k=1)
+    reach = float(dvv.min()) + float(_longest_edge_at(v, f).max())
+    cand = p[dvv <= reach]
+    dvc, _ = cKDTree(cand).query(v, k=1, distance_upper_bound=reach)
+    sub = f[np.isfinite(dvc)[f].any(1)]
+    return float(_unsigned_distance(cand, v, sub).min())
+
+
 def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
     """Smallest surface-to-surface distance (m) between meshes A and B; negative when they
     intersect: then it is minus the deepest penetration of a vertex of either mesh into the
@@ -382,9 +415,10 @@ def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
 
     Apart, it is the vertex-to-surface distance both ways: an upper bound on the true surface
     distance that misses only edge-edge closest pairs (sub-millimetre on the 1 cm body mesh).
-    Inside tests are exact winding numbers (`winding_numbers`); distances come from libigl's
-    AABB tree. Vertices outside the other mesh's bounding box grown by `margin` are skipped
-    when a closer vertex exists (they are at least `margin` away and not inside)."""
+    Inside tests are exact winding numbers (`winding_numbers`) of the vertices within
+    `margin` of the other mesh's bounding box (the others cannot be inside it); distances are
+    libigl's AABB-tree point-to-triangle distances, over the faces that can hold the closest
+    point (`min_vertex_surface_distance`)."""
     va, fa = _mesh(va, fa)
     vb, fb = _mesh(vb, fb)
     ways = []
@@ -396,13 +430,7 @@ def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
     if any(w[4].any() for w in ways):
         return -max(float(_unsigned_distance(q[ins], v, f).max()) for _, v, f, q, ins in ways
                     if ins.any())  # fmt: skip
-    best = np.inf
-    for p, v, f, q, _ in ways:
-        d = float(_unsigned_distance(q, v, f).min()) if len(q) else np.inf
-        if d > margin:  # nothing near: no vertex can be skipped
-            d = float(_unsigned_distance(p, v, f).min())
-        best = min(best, d)
-    return best
+    return min(min_vertex_surface_distance(p, v, f, margin) for p, v, f, _, _ in ways)
 
 
 def min_surface_distance_reference(va, fa, vb, fb) -> float:

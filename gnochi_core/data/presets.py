@@ -136,9 +136,13 @@ PRESETS: dict[str, BuildConfig] = {
     ),
     # >= 20,000 pairs: 100 seed groups x 32 base pairs x (1 + 10) = 35,200 items; 61.5% of
     # them were kept over all 12 archetypes (docs/dataset.md), so about 21,600 pairs, plus the
-    # user's BVH takes and Hi4D sequences when configured.
+    # user's BVH takes and Hi4D sequences when configured. The projection is the joint limits:
+    # the open prior is trained on this dataset, so the dataset cannot depend on it (the
+    # paper's VPoser comes from other data). 15 resolver steps kept as many pairs as 25 on a
+    # 132-item sample of all archetypes (82 each) at 0.64x the resolve time.
     "default": BuildConfig(
-        preset="default", variants=10, shard_base_pairs=32, resolver_options={"max_steps": 25},
+        preset="default", variants=10, shard_base_pairs=32, projection="limits",
+        resolver_options={"max_steps": 15},
         synth={"archetypes": "all", "total_groups": 100, "pairs_per_group": 32},
         bvh=_bvh_default(),
         hi4d=_hi4d_default(),
