@@ -24,7 +24,7 @@ import numpy as np
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.data.posefile import Pose
-from gnochi_core.data.relative import from_relative
+from gnochi_core.data.relative import place_root
 
 log = logging.getLogger(__name__)
 
@@ -34,18 +34,26 @@ MAX_SAMPLES = 1000
 class Reaction:
     """One proposal: R's world `pose`, its latent `z` (latent,), and diagnostics.
 
-    `prior_energy` is computed with the batch. The contact diagnostics (`min_distance_m`,
-    `contact`, `inter_cm3`, `iou`) are fast numpy estimates (`collision.estimate`) computed on
-    first access, so generation itself stays a few milliseconds.
+    `prior_energy` and the contact diagnostics (`min_distance_m`, `contact`, `inter_cm3`,
+    `iou`, fast numpy estimates from `collision.estimate`) are computed on first access, the
+    energy once for the whole batch, so generation and the slider's decode stay light.
     """
 
-    __slots__ = ("index", "z", "pose", "prior_energy", "info", "_diag", "_diag_fn")
+    __slots__ = ("index", "z", "pose", "info", "_energy", "_diag", "_diag_fn")
 
-    def __init__(self, index: int, z: np.ndarray, pose: Pose, prior_energy: float,
-                 info: dict | None = None, diag_fn=None):
+    def __init__(self, index: int, z: np.ndarray, pose: Pose, prior_energy, info: dict | None = None,
+                 diag_fn=None):
+        """prior_energy: a float, or a callable giving the batch's energies (n,) (called once
+        and cached by `_once`), of which this reaction's is entry `index`."""
         self.index, self.z, self.pose = index, z, pose
-        self.prior_energy, self.info = prior_energy, dict(info or {})
+        self._energy, self.info = prior_energy, dict(info or {})
         self._diag, self._diag_fn = None, diag_fn
+
+    @property
+    def prior_energy(self) -> float:
+        if callable(self._energy):
+            self._energy = float(self._energy()[self.index])
+        return self._energy
 
     def diagnostics(self) -> dict:
         """{min_distance_m, inter_cm3, iou, contact} estimates against C (cached)."""
@@ -194,14 +202,17 @@ class Copilot:
         z = np.atleast_2d(np.asarray(z, dtype=np.float64))
         key = pose_c.axis_angle.tobytes()
         if self._theta_c_cache[0] != key:  # the slider re-decodes one C many times
-            self._theta_c_cache = (key, _rot6d(axis_angle_to_matrix(pose_c.axis_angle[1:])))
-        theta_c = self._theta_c_cache[1]
+            mats = axis_angle_to_matrix(pose_c.axis_angle)
+            self._theta_c_cache = (key, (_rot6d(mats[1:]), mats[0]))
+        theta_c, rot_c = self._theta_c_cache[1]
         theta, rot, transl = self.models.react(theta_c, z, fix=fix)
-        aa_rel = np.empty((z.shape[0], 24, 3))
-        aa_rel[:, 0] = matrix_to_axis_angle(_from_6d(rot))
-        aa_rel[:, 1:] = matrix_to_axis_angle(_from_6d(theta))
-        return from_relative(aa_rel, np.asarray(transl, dtype=np.float64),
-                             pose_c.axis_angle, pose_c.transl, self._rest_pelvis)
+        n = z.shape[0]
+        # one 6D -> matrix -> axis-angle pass over all 24 joints (the slider's hot path)
+        mats = _from_6d(np.concatenate([np.reshape(rot, (n, 1, 6)),
+                                        np.reshape(theta, (n, 23, 6))], axis=1))
+        mats[:, 0], transl_w = place_root(mats[:, 0], np.asarray(transl, dtype=np.float64),
+                                          rot_c, pose_c.transl, self._rest_pelvis)
+        return matrix_to_axis_angle(mats), transl_w
 
     def measure(self, pose_c: Pose, pose_r: Pose) -> dict:
         """Fast numpy estimates {min_distance_m, inter_cm3, iou, contact} for any pose of R."""
@@ -221,10 +232,10 @@ class Copilot:
         infos = [{} for _ in range(len(z))]
         if refine:
             aa_r, tr, infos = self._refine(pose_c, aa_r, tr)
-        energy = self.prior_energy(aa_r)
+        energy = _once(lambda: self.prior_energy(aa_r))
         measure = self._measure_against(pose_c)
         return [Reaction(index=i, z=z[i].copy(), pose=Pose(aa_r[i], tr[i], body=pose_c.body),
-                         prior_energy=float(energy[i]), info=infos[i], diag_fn=measure)
+                         prior_energy=energy, info=infos[i], diag_fn=measure)
                 for i in range(len(z))]
 
     def _measure_against(self, pose_c: Pose):
@@ -252,6 +263,18 @@ class Copilot:
             out_t.append(res.transl_b)
             infos.append({"refine_steps": int(res.steps)})
         return np.stack(out_aa), np.stack(out_t), infos
+
+
+def _once(fn):
+    """fn, called at most once: later calls return the first result."""
+    box = []
+
+    def call():
+        if not box:
+            box.append(fn())
+        return box[0]
+
+    return call
 
 
 def _check_n(n) -> None:

@@ -130,3 +130,31 @@ def test_inference_imports_no_torch():
         """
     )
     assert r.returncode == 0, r.stderr
+
+
+def test_decode_matches_the_relative_placement(cp):
+    """The slider's fused 6D -> axis-angle path places R exactly as `from_relative` does
+    from the networks' raw outputs (a C with a turned, lifted root)."""
+    from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from gnochi_core.data.relative import from_relative
+    from gnochi_core.models.npnn import rot6d_to_matrix
+
+    base = resolve_pose("hug_open")
+    aa_c = base.axis_angle.copy()
+    aa_c[0] = [0.3, 2.1, -0.2]
+    pose = Pose(aa_c, base.transl + [0.4, 0.05, -1.2])
+    z = cp.sample_latents(4, 7)
+    got_aa, got_t = cp.decode_poses(pose, z)
+    theta_c = axis_angle_to_matrix(aa_c[1:])[..., :2].reshape(23, 6)
+    theta, rot, transl = cp.models.react(theta_c, z, fix=True)
+    rel = np.concatenate([matrix_to_axis_angle(rot6d_to_matrix(np.asarray(rot, np.float64)))[:, None],
+                          matrix_to_axis_angle(rot6d_to_matrix(np.asarray(theta, np.float64).reshape(4, 23, 6)))],
+                         axis=1)
+    want_aa, want_t = from_relative(rel, np.asarray(transl, np.float64), aa_c, pose.transl,
+                                    cp.body.rest_joints()[0])
+    np.testing.assert_allclose(got_t, want_t, atol=1e-9)
+    np.testing.assert_allclose(axis_angle_to_matrix(got_aa), axis_angle_to_matrix(want_aa), atol=1e-9)
+    # lazy prior energy: the batch's, computed once, the same value as the direct call
+    rs = cp.generate(pose, 3, seed=2)
+    e = cp.prior_energy(np.stack([r.pose.axis_angle for r in rs]))
+    assert [r.prior_energy for r in rs] == pytest.approx(list(e), rel=1e-6)

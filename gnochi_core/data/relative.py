@@ -74,21 +74,29 @@ def relative_poses(rel: RelativePair, rest_pelvis) -> tuple[np.ndarray, np.ndarr
     return aa_c, transl_c, aa_r, rel.t_r - p0
 
 
+def place_root(r_rel, rel_r_transl_pelvis, rot_c, transl_c_world, rest_pelvis):
+    """R's world root from its C-relative root: r_rel (..., 3, 3) and t_R (..., 3), given C's
+    world root rotation rot_c (..., 3, 3) and translation (..., 3). Returns (R_root (..., 3, 3),
+    transl (..., 3)): the matrix form of `from_relative`, for callers that hold matrices."""
+    p0 = np.asarray(rest_pelvis, dtype=np.float64)
+    tc = check_array("transl_c_world", transl_c_world, (3,))
+    pelvis_r = (p0 + tc) + np.einsum("...ij,...j->...i", rot_c, np.asarray(rel_r_transl_pelvis))
+    return rot_c @ r_rel, pelvis_r - p0
+
+
 def from_relative(rel_r_aa, rel_r_transl_pelvis, aa_c_world, transl_c_world, rest_pelvis):
     """Place R back in world given C's world pose.
 
     rel_r_aa: (..., 24, 3) R's pose with aa[0] = r_R (relative); rel_r_transl_pelvis: (..., 3) t_R.
     Returns (aa_r_world (..., 24, 3), transl_r_world (..., 3)).
     """
-    p0 = np.asarray(rest_pelvis, dtype=np.float64)
     aa_c = check_array("aa_c_world", aa_c_world, (24, 3))
-    tc = check_array("transl_c_world", transl_c_world, (3,))
-    Rc = axis_angle_to_matrix(aa_c[..., 0, :])
     rr = axis_angle_to_matrix(np.asarray(rel_r_aa)[..., 0, :])
+    root, transl = place_root(rr, rel_r_transl_pelvis, axis_angle_to_matrix(aa_c[..., 0, :]),
+                              transl_c_world, rest_pelvis)  # fmt: skip
     aa_r = np.array(rel_r_aa, dtype=np.float64, copy=True)
-    aa_r[..., 0, :] = matrix_to_axis_angle(Rc @ rr)
-    pelvis_r = (p0 + tc) + np.einsum("...ij,...j->...i", Rc, np.asarray(rel_r_transl_pelvis))
-    return aa_r, pelvis_r - p0
+    aa_r[..., 0, :] = matrix_to_axis_angle(root)
+    return aa_r, transl
 
 
 # ------------------------------------------------------------------ 6D network features
