@@ -114,3 +114,23 @@ def test_cli_errors_are_clear(trained, tmp_path):
         buf = io.StringIO()
         with redirect_stdout(buf):
             assert main(argv) == 2
+
+
+def test_cvae_rec_reduction_keeps_the_latent_alive(tmp_path):
+    """With the paper's L_rec (the squared norm summed over vertices), λ_KL = 1e-3 leaves the
+    posterior informative; with the vertex mean the same weights squeeze it towards the prior
+    (the interim weights' KL fell to 1e-3 nats). Same data, seed and steps; only the
+    reduction differs."""
+    import dataclasses
+
+    from gnochi_core.models import config as C
+    from gnochi_core.models.train_cvae import train_cvae
+
+    data = make_toy_dataset(tmp_path / "data", groups=8, variants=4, seed=1)
+    kl = {}
+    for red in ("sum", "mean"):
+        cfg = dataclasses.replace(C.preset("cvae", "tiny"), rec_reduction=red, max_steps=300)
+        kl[red] = train_cvae(data, tmp_path / red, cfg)["final"]["kl"]
+    assert kl["sum"] > 20.0 and kl["sum"] > 10 * kl["mean"], kl
+    with pytest.raises(ValueError, match="rec_reduction"):
+        train_cvae(data, tmp_path / "bad", dataclasses.replace(C.preset("cvae", "tiny"), rec_reduction="max"))

@@ -99,7 +99,11 @@ class CVAETrainConfig:
     batch: int = 50
     lr: float = 1e-4
     kl_weight: float = 1e-3  # λ_KL (KL summed over the 128 dims, mean over the batch)
-    rec_weight: float = 7.5  # λ_rec (vertex MSE in m^2)
+    rec_weight: float = 7.5  # λ_rec
+    # how L_rec reduces the squared vertex errors: "sum" over every vertex and coordinate,
+    # the paper's ||f(θ) - f(θ̂)||²₂ that λ_KL = 1e-3 / λ_rec = 7.5 were set for; "mean"
+    # (the metric's vertex MSE, m²) weighs the KL term 3V times more (posterior collapse)
+    rec_reduction: str = "sum"
     col_weight: float = 0.0  # λ_col for variant c (30, as CapFix)
     tolerance_quantile: float = 5.0  # D_T percentile of collision-free capsule distances
     rec_method: str = "auto"  # "moments" (exact, full mesh), "dense", or "auto"
@@ -120,7 +124,10 @@ class CapFixTrainConfig:
     batch: int = 50
     lr: float = 1e-4
     col_weight: float = 30.0  # λ_col
-    joints_weight: float = 0.5  # λ_joints (joint-position MSE, m^2)
+    joints_weight: float = 0.5  # λ_joints
+    # L_joints over the 24 FK joint positions: "sum" of squared errors (||J - Ĵ||²₂, as the
+    # paper's L_Δ = ||Δθ||²₂ is a sum) or "mean" (m²)
+    joints_reduction: str = "sum"
     delta_weight: float = 0.1  # λ_Δ (||Δθ||^2 summed over 138, mean over the batch)
     tolerance_quantile: float = 5.0  # D_T percentile (capsule_tolerance)
     max_steps: int = 2_000_000

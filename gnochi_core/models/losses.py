@@ -2,8 +2,10 @@
 
 `PairPoser` poses both people of a C-relative pair from network outputs: C's root is the
 identity at the origin, R's root rotation is r_R and its pelvis sits at t_R
-(`gnochi_core.data.relative`). L_rec is the mean squared error over R's vertices and their
-three coordinates (m²; torch's ``mse_loss`` convention), computed one of two ways:
+(`gnochi_core.data.relative`). `PairPoser.rec_error` is the mean squared error over R's
+vertices and their three coordinates (m², the metric); the training loss scales it by
+`reduction_scale` to the paper's squared L2 norm (the sum) unless a config asks for the mean.
+It is computed one of two ways:
 
 - ``"moments"`` (exact, the full mesh, O(J²) per pair): without pose correctives a posed
   vertex is ``Σ_j w_vj A_j u_v`` with ``u_v = [v; 1]``, so the summed squared error is
@@ -212,6 +214,16 @@ class PairPoser(nn.Module):
         vp = self.vertices(A_pred, rot_pred)
         vg = self.vertices(A_gt, rot_gt)
         return ((vp - vg) ** 2).mean((-2, -1))
+
+
+def reduction_scale(reduction: str, count: int, name: str) -> float:
+    """Factor turning a mean of squared errors over `count` terms into the chosen reduction:
+    "sum" -> count (the paper's squared L2 norms), "mean" -> 1."""
+    if reduction == "sum":
+        return float(count)
+    if reduction == "mean":
+        return 1.0
+    raise ValueError(f"{name} must be 'sum' or 'mean', got {reduction!r}")
 
 
 def joints_loss(j_a: torch.Tensor, j_b: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from .config import CapFixTrainConfig
-from .losses import PairPoser, collision_loss, joints_loss
+from .losses import PairPoser, collision_loss, joints_loss, reduction_scale
 from .nets_torch import IDENTITY_6D, CapFixNet, from_weights, save_module
 from .train_common import BudgetedLoop, plot_history, set_threads
 from .train_data import body_for, load_split, run_meta, tolerance_from_data
@@ -54,6 +54,7 @@ def train_capfix(data: str | Path, out_dir: str | Path, cfg: CapFixTrainConfig, 
     net = CapFixNet(cfg.model)
     net.D_T.copy_(torch.as_tensor(D_T_np, dtype=torch.float32))
     opt = torch.optim.Adam(net.net.parameters(), lr=cfg.lr)
+    j_scale = reduction_scale(cfg.joints_reduction, 3 * 24, "joints_reduction")
     hands = torch.tensor(IDENTITY_6D).expand(cfg.batch, 2, 6)
 
     def step(i, progress):
@@ -67,7 +68,7 @@ def train_capfix(data: str | Path, out_dir: str | Path, cfg: CapFixTrainConfig, 
         th_fix, delta = net(c, th, rot, tr)
         G_r, j_fix = poser.pose_r(th_fix, rot, tr)
         col = collision_loss(poser.capsule_distance(G_c, G_r), net.D_T).mean()
-        jl = joints_loss(j_fix, j_ref).mean()
+        jl = joints_loss(j_fix, j_ref).mean() * j_scale
         dl = (delta**2).sum((-2, -1)).mean()
         loss = cfg.col_weight * col + cfg.joints_weight * jl + cfg.delta_weight * dl
         opt.zero_grad(set_to_none=True)

@@ -19,7 +19,7 @@ import torch
 from .config import CVAETrainConfig
 from .features import pair_features
 from .loader import variant_file
-from .losses import PairPoser, collision_loss, kl_divergence
+from .losses import PairPoser, collision_loss, kl_divergence, reduction_scale
 from .nets_torch import CVAENet, save_module
 from .train_common import BudgetedLoop, plot_history, set_threads
 from .train_data import body_for, load_split, rest_joints, run_meta, tolerance_from_data
@@ -64,6 +64,7 @@ def train_cvae(data: str | Path, out_dir: str | Path, cfg: CVAETrainConfig, resu
 
     net = CVAENet(cfg.model)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    rec_scale = reduction_scale(cfg.rec_reduction, 3 * poser.num_vertices, "rec_reduction")
 
     def rec_and_pose(c, r, rr, t, z):
         th, rot, tr = net.decode(c, z)
@@ -82,7 +83,7 @@ def train_cvae(data: str | Path, out_dir: str | Path, cfg: CVAETrainConfig, resu
         z = mu + torch.exp(0.5 * lv.clamp(-20, 20)) * torch.randn_like(mu)
         rec, G_hat = rec_and_pose(c, r, rr, t, z)
         kl = kl_divergence(mu, lv)
-        loss = cfg.kl_weight * kl.mean() + cfg.rec_weight * rec.mean()
+        loss = cfg.kl_weight * kl.mean() + cfg.rec_weight * rec_scale * rec.mean()
         out = {"rec_m2": rec.mean().item(), "kl": kl.mean().item()}
         if D_T is not None:
             with torch.no_grad():
