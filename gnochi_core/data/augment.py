@@ -205,20 +205,27 @@ def check_exact(body, a: Pose, b: Pose) -> dict:
     return _checker(body)(a, b)
 
 
-def check_contact(body, a: Pose, b: Pose) -> dict:
+def check_contact(body, a: Pose, b: Pose, screened: dict | None = None) -> dict:
     """The part of `check_exact` that the contact filter and the shards need, with the same
     definitions (the main skin, the 5 mm lattice, min distance <= 0 when Inter > 0):
-    {"inter_cm3", "min_distance_m", "contact"}. It skips IoU and self-intersection."""
+    {"inter_cm3", "min_distance_m", "contact"}. It skips IoU and self-intersection.
+    screened: `screen_exact`'s answer for these very poses; its exact Inter is reused."""
     from gnochi_core.collision.volume import intersection_volume, min_surface_distance
 
     c = _checker(body)
     V, _ = c.pose(a, b)
-    inter = float(intersection_volume(V[0], c.faces, V[1], c.faces, c.voxel))
+    if screened is not None:
+        inter = float(screened["inter_cm3"])
+    else:
+        inter = float(intersection_volume(V[0], c.faces, V[1], c.faces, c.voxel)) * 1e6
     dmin = float(min_surface_distance(V[0], c.faces, V[1], c.faces))
     if inter > 0:
         dmin = min(dmin, 0.0)
-    return {"inter_cm3": inter * 1e6, "min_distance_m": dmin,
+    return {"inter_cm3": inter, "min_distance_m": dmin,
             "contact": bool(dmin <= 0.01 or inter > 0)}  # fmt: skip
+
+
+check_contact.reuses_screen = True  # augment_item passes it the screen of the same poses
 
 
 def _vertex_radius(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -459,7 +466,12 @@ def augment_item(body, a: Pose, b: Pose, rng: np.random.Generator | None, table:
         after = before  # `before` came from the full check
     else:
         t = time.process_time()
-        after = stages.check(body, res.a, res.b)
+        # the screen of these very poses, when there is one: its exact Inter need not be redone
+        screened = (post if res.resolved else before) if stages.screen is not None else None
+        if screened is not None and getattr(stages.check, "reuses_screen", False):
+            after = stages.check(body, res.a, res.b, screened=screened)
+        else:
+            after = stages.check(body, res.a, res.b)
         sec["check"] += time.process_time() - t
     res.inter_after = float(after["inter_cm3"])
     res.min_distance_m = float(after["min_distance_m"])
