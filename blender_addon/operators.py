@@ -30,32 +30,56 @@ def conditioning_of(context):
     return None
 
 
-def _mode_ok(cls, context) -> bool:
-    if context.mode not in _MODES:
-        cls.poll_message_set("Switch to Object or Pose mode")
-        return False
-    return True
+class _GnochiOperator:
+    """What the gnochi.* operators share: the poll and the reported failure.
+
+    poll is False without a scene (where `needs_scene`), gives `mode_message` outside `modes`
+    (where set), then the reason `unmet(context)` returns (None: the operator can run).
+    `cancel(e)` reports the error and returns CANCELLED.
+    """
+
+    needs_scene = True
+    modes = None
+    mode_message = "Switch to Object or Pose mode"
+
+    @classmethod
+    def poll(cls, context):
+        if cls.needs_scene and context.scene is None:
+            return False
+        if cls.modes is not None and context.mode not in cls.modes:
+            cls.poll_message_set(cls.mode_message)
+            return False
+        reason = cls.unmet(context)
+        if reason is not None:
+            cls.poll_message_set(reason)
+            return False
+        return True
+
+    @classmethod
+    def unmet(cls, context):
+        return None
+
+    def cancel(self, e: Exception) -> set:
+        self.report({"ERROR"}, str(e))
+        return {"CANCELLED"}
 
 
-class GNOCHI_OT_generate_reaction(Operator):
+class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
     """Propose reaction poses for the conditioning armature and pose the reaction with the first"""
 
     bl_idname = "gnochi.generate_reaction"
     bl_label = "Generate reaction"
     bl_options = {"REGISTER", "UNDO"}
+    modes = _MODES
 
     @classmethod
-    def poll(cls, context):
-        if context.scene is None or not _mode_ok(cls, context):
-            return False
+    def unmet(cls, context):
         cond = conditioning_of(context)
         if cond is None:
-            cls.poll_message_set("Select the conditioning armature (or set it in the GNOCHI panel)")
-            return False
+            return "Select the conditioning armature (or set it in the GNOCHI panel)"
         if cond == context.scene.gnochi.reaction:
-            cls.poll_message_set("The conditioning and reaction armatures must differ")
-            return False
-        return True
+            return "The conditioning and reaction armatures must differ"
+        return None
 
     def execute(self, context):
         t0 = time.perf_counter()
@@ -89,8 +113,7 @@ class GNOCHI_OT_generate_reaction(Operator):
             wm.progress_update(4)
         except (ValueError, FileNotFoundError) as e:
             state.status = str(e)
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return self.cancel(e)
         finally:
             wm.progress_end()
         dt = time.perf_counter() - t0
@@ -99,21 +122,19 @@ class GNOCHI_OT_generate_reaction(Operator):
         return {"FINISHED"}
 
 
-class GNOCHI_OT_keyframe_reaction(Operator):
+class GNOCHI_OT_keyframe_reaction(_GnochiOperator, Operator):
     """Key the reaction's GNOCHI-driven bones at the current frame"""
 
     bl_idname = "gnochi.keyframe_reaction"
     bl_label = "Keyframe reaction"
     bl_options = {"REGISTER", "UNDO"}
+    modes = _MODES
 
     @classmethod
-    def poll(cls, context):
-        if context.scene is None or not _mode_ok(cls, context):
-            return False
+    def unmet(cls, context):
         if context.scene.gnochi.reaction is None:
-            cls.poll_message_set("No reaction armature yet: Generate reaction first")
-            return False
-        return True
+            return "No reaction armature yet: Generate reaction first"
+        return None
 
     def execute(self, context):
         obj = context.scene.gnochi.reaction
@@ -121,13 +142,12 @@ class GNOCHI_OT_keyframe_reaction(Operator):
         try:
             n = bridge.keyframe_pose(obj, frame)
         except ValueError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return self.cancel(e)
         self.report({"INFO"}, f"Keyed {n} bones of {obj.name!r} at frame {frame}")
         return {"FINISHED"}
 
 
-class GNOCHI_OT_swap_roles(Operator):
+class GNOCHI_OT_swap_roles(_GnochiOperator, Operator):
     """Swap the conditioning and reaction armatures (the candidates are cleared)"""
 
     bl_idname = "gnochi.swap_roles"
@@ -135,14 +155,10 @@ class GNOCHI_OT_swap_roles(Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
-    def poll(cls, context):
-        if context.scene is None:
-            return False
-        settings = context.scene.gnochi
-        if conditioning_of(context) is None or settings.reaction is None:
-            cls.poll_message_set("Needs both a conditioning and a reaction armature")
-            return False
-        return True
+    def unmet(cls, context):
+        if conditioning_of(context) is None or context.scene.gnochi.reaction is None:
+            return "Needs both a conditioning and a reaction armature"
+        return None
 
     def execute(self, context):
         settings = context.scene.gnochi
@@ -155,19 +171,19 @@ class GNOCHI_OT_swap_roles(Operator):
         return {"FINISHED"}
 
 
-class GNOCHI_OT_measure_candidates(Operator):
+class GNOCHI_OT_measure_candidates(_GnochiOperator, Operator):
     """Measure Inter, min distance and contact of every candidate (about 0.1-2 s each)"""
 
     bl_idname = "gnochi.measure_candidates"
     bl_label = "Measure candidates"
     bl_options = {"REGISTER"}  # the scene is not changed: only the session's readout
+    needs_scene = False  # the candidates are the session's (window manager), not the scene's
 
     @classmethod
-    def poll(cls, context):
+    def unmet(cls, context):
         if len(context.window_manager.gnochi.candidates) == 0:
-            cls.poll_message_set("No candidates: Generate reaction first")
-            return False
-        return True
+            return "No candidates: Generate reaction first"
+        return None
 
     def execute(self, context):
         wm = context.window_manager
@@ -181,8 +197,7 @@ class GNOCHI_OT_measure_candidates(Operator):
                 wm.progress_update(i + 1)
             session.measure_shown(context)
         except (ValueError, FileNotFoundError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return self.cancel(e)
         finally:
             wm.progress_end()
         if missed:
@@ -191,31 +206,24 @@ class GNOCHI_OT_measure_candidates(Operator):
         return {"FINISHED"}
 
 
-class GNOCHI_OT_add_body(Operator):
+class GNOCHI_OT_add_body(_GnochiOperator, Operator):
     """Add the open GNOCHI body: an armature with SMPL's joints and its skinned mesh"""
 
     bl_idname = "gnochi.add_body"
     bl_label = "Add GNOCHI body"
     bl_options = {"REGISTER", "UNDO"}
 
-    with_mesh: BoolProperty(name="Mesh", default=True, description="Add the skinned body mesh")
+    modes = {"OBJECT"}
+    mode_message = "Switch to Object mode"
 
-    @classmethod
-    def poll(cls, context):
-        if context.scene is None:
-            return False
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Switch to Object mode")
-            return False
-        return True
+    with_mesh: BoolProperty(name="Mesh", default=True, description="Add the skinned body mesh")
 
     def execute(self, context):
         try:
             obj = bridge.add_gnochi_body(context, bridge.BODY_NAME,
                                          context.scene.cursor.location, self.with_mesh)
         except (ValueError, FileNotFoundError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return self.cancel(e)
         for o in context.selected_objects:
             o.select_set(False)
         obj.select_set(True)

@@ -1,7 +1,8 @@
 """`gnochi bench train`: cVAE training-step time with the exact-moment L_rec, against dense LBS.
 
 Figures (one thread, default architecture, batch 50, random inputs; the step is the whole
-optimiser step: encoder, decoder, FK, L_rec, KL, backward, Adam):
+optimiser step: encoder, decoder, FK, L_rec, KL, backward, Adam; for the cVAE it is the
+trainer's own step, `train_cvae.make_cvae_step` with the default `CVAETrainConfig`):
 
 - ``train_cvae_step``: L_rec by moments (exact, full mesh) vs dense LBS on the full mesh
 - ``train_cvae_step_subset``: dense LBS on a 2,000-vertex subset (approximate) vs the full mesh
@@ -19,36 +20,21 @@ from .timing import figure, median_time
 def _cvae_step(bd, rec_method: str, rec_vertices: int = 0):
     import torch
 
-    from gnochi_core.models.config import CVAEConfig
-    from gnochi_core.models.losses import PairPoser, kl_divergence
+    from gnochi_core.models.config import CVAETrainConfig
+    from gnochi_core.models.losses import PairPoser
     from gnochi_core.models.nets_torch import CVAENet, gram_schmidt_6d
+    from gnochi_core.models.train_cvae import make_cvae_step
 
     torch.manual_seed(0)
-    net = CVAENet(CVAEConfig())
-    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
-    poser = PairPoser(bd, rec_method, rec_vertices)
-    B = 50
-    c = gram_schmidt_6d(torch.randn(B, 23, 6))
-    r = gram_schmidt_6d(torch.randn(B, 23, 6))
-    rr = gram_schmidt_6d(torch.randn(B, 6))
-    t = 0.5 * torch.randn(B, 3)
-
-    def step():
-        mu, lv = net.encode(c, r, rr, t)
-        z = mu + torch.exp(0.5 * lv) * torch.randn_like(mu)
-        th, rot, tr = net.decode(c, z)
-        R_hat = poser.rotations(th, rot)
-        G_hat, _ = poser.fk(R_hat, tr)
-        with torch.no_grad():
-            R_gt = poser.rotations(r, rr)
-            G_gt, _ = poser.fk(R_gt, t)
-        rec = poser.rec_error(poser.skin(G_hat), poser.skin(G_gt), R_hat, R_gt)
-        loss = 1e-3 * kl_divergence(mu, lv).mean() + 7.5 * rec.mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    return step
+    cfg = CVAETrainConfig()
+    net = CVAENet(cfg.model)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    poser = PairPoser(bd, rec_method, rec_vertices, cfg.seed)
+    B = cfg.batch
+    batch = (gram_schmidt_6d(torch.randn(B, 23, 6)), gram_schmidt_6d(torch.randn(B, 23, 6)),
+             gram_schmidt_6d(torch.randn(B, 6)), 0.5 * torch.randn(B, 3))
+    step = make_cvae_step(net, opt, poser, cfg)
+    return lambda: step(batch)
 
 
 def _capfix_step(bd, library_fk: bool):

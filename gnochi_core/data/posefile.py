@@ -369,18 +369,25 @@ def _npz_format(z: dict, expected: str, other: str, source: str):
     _check_format(probe, expected, other, source)
 
 
+def _npz_open(path: Path, expected: str, other: str) -> tuple[dict, str, str]:
+    """(fields, source, body) of a pose or pair .npz: its format checked as `expected`, and
+    its body (default "open") a non-empty string."""
+    z = _npz_dict(path)
+    src = str(path)
+    _npz_format(z, expected, other, src)
+    body = _npz_str(z, "body", "open")
+    if not isinstance(body, str) or not body:
+        _fail(src, f"body must be a non-empty string, got {body!r}")
+    return z, src, body
+
+
 # ------------------------------------------------------------------------------- public
 def read_pose(path: str | Path) -> Pose:
     """Read a gnochi-pose/1 .json or .npz file."""
     path = Path(path)
     if _suffix(path, "pose") == ".json":
         return parse_pose(_read_json(path), source=str(path))
-    z = _npz_dict(path)
-    src = str(path)
-    _npz_format(z, POSE_FORMAT, PAIR_FORMAT, src)
-    body = _npz_str(z, "body", "open")
-    if not isinstance(body, str) or not body:
-        _fail(src, f"body must be a non-empty string, got {body!r}")
+    z, src, body = _npz_open(path, POSE_FORMAT, PAIR_FORMAT)
     return Pose(_npz_array(z, "axis_angle", (NUM_JOINTS, 3), src),
                 _npz_array(z, "transl", (3,), src), body)  # fmt: skip
 
@@ -401,12 +408,7 @@ def read_pair(path: str | Path) -> Pair:
     path = Path(path)
     if _suffix(path, "pair") == ".json":
         return parse_pair(_read_json(path), source=str(path))
-    z = _npz_dict(path)
-    src = str(path)
-    _npz_format(z, PAIR_FORMAT, POSE_FORMAT, src)
-    body = _npz_str(z, "body", "open")
-    if not isinstance(body, str) or not body:
-        _fail(src, f"body must be a non-empty string, got {body!r}")
+    z, src, body = _npz_open(path, PAIR_FORMAT, POSE_FORMAT)
     meta = {}
     if "meta" in z:
         try:

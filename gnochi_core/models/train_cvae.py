@@ -31,6 +31,48 @@ def _tensors(f):
     return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (f.theta_c, f.theta_r, f.r_r, f.t_r))
 
 
+def rec_and_pose(net: CVAENet, poser: PairPoser, c, r, rr, t, z):
+    """(rec (B,), G_hat): R decoded from (C, z), posed, and its L_rec against the ground truth."""
+    th, rot, tr = net.decode(c, z)
+    R_hat = poser.rotations(th, rot)
+    G_hat, _ = poser.fk(R_hat, tr)
+    with torch.no_grad():
+        R_gt = poser.rotations(r, rr)
+        G_gt, _ = poser.fk(R_gt, t)
+    rec = poser.rec_error(poser.skin(G_hat), poser.skin(G_gt), R_hat, R_gt)
+    return rec, G_hat
+
+
+def make_cvae_step(net: CVAENet, opt: torch.optim.Optimizer, poser: PairPoser, cfg: CVAETrainConfig,
+                   D_T: torch.Tensor | None = None):
+    """The cVAE optimiser step `step(batch) -> logs` on a batch (theta_c, theta_r, r_r, t_r):
+    encode, reparameterise, decode, λ_KL KL + λ_rec L_rec (+ λ_col L_col when D_T is given),
+    backward, Adam. `train_cvae` runs it and `gnochi bench train` times it."""
+    rec_scale = reduction_scale(cfg.rec_reduction, 3 * poser.num_vertices, "rec_reduction")
+
+    def step(batch):
+        c, r, rr, t = batch
+        mu, lv = net.encode(c, r, rr, t)
+        z = mu + torch.exp(0.5 * lv.clamp(-20, 20)) * torch.randn_like(mu)
+        rec, G_hat = rec_and_pose(net, poser, c, r, rr, t, z)
+        kl = kl_divergence(mu, lv)
+        loss = cfg.kl_weight * kl.mean() + cfg.rec_weight * rec_scale * rec.mean()
+        out = {"rec_m2": rec.mean().item(), "kl": kl.mean().item()}
+        if D_T is not None:
+            with torch.no_grad():
+                G_c, _ = poser.pose_c(c)
+            col = collision_loss(poser.capsule_distance(G_c, G_hat), D_T)
+            loss = loss + cfg.col_weight * col.mean()
+            out["col"] = col.mean().item()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        out["loss"] = loss.item()
+        return out
+
+    return step
+
+
 def train_cvae(data: str | Path, out_dir: str | Path, cfg: CVAETrainConfig, resume: bool = False,
                body: str | None = None) -> dict:
     if cfg.variant not in ("a", "b", "c"):
@@ -64,38 +106,12 @@ def train_cvae(data: str | Path, out_dir: str | Path, cfg: CVAETrainConfig, resu
 
     net = CVAENet(cfg.model)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
-    rec_scale = reduction_scale(cfg.rec_reduction, 3 * poser.num_vertices, "rec_reduction")
 
-    def rec_and_pose(c, r, rr, t, z):
-        th, rot, tr = net.decode(c, z)
-        R_hat = poser.rotations(th, rot)
-        G_hat, _ = poser.fk(R_hat, tr)
-        with torch.no_grad():
-            R_gt = poser.rotations(r, rr)
-            G_gt, _ = poser.fk(R_gt, t)
-        rec = poser.rec_error(poser.skin(G_hat), poser.skin(G_gt), R_hat, R_gt)
-        return rec, G_hat
+    cvae_step = make_cvae_step(net, opt, poser, cfg, D_T)
 
     def step(i, progress):
         idx = torch.randint(len(feats), (cfg.batch,))
-        c, r, rr, t = (x[idx] for x in train)
-        mu, lv = net.encode(c, r, rr, t)
-        z = mu + torch.exp(0.5 * lv.clamp(-20, 20)) * torch.randn_like(mu)
-        rec, G_hat = rec_and_pose(c, r, rr, t, z)
-        kl = kl_divergence(mu, lv)
-        loss = cfg.kl_weight * kl.mean() + cfg.rec_weight * rec_scale * rec.mean()
-        out = {"rec_m2": rec.mean().item(), "kl": kl.mean().item()}
-        if D_T is not None:
-            with torch.no_grad():
-                G_c, _ = poser.pose_c(c)
-            col = collision_loss(poser.capsule_distance(G_c, G_hat), D_T)
-            loss = loss + cfg.col_weight * col.mean()
-            out["col"] = col.mean().item()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        out["loss"] = loss.item()
-        return out
+        return cvae_step(tuple(x[idx] for x in train))
 
     def val_fn():
         if val is None:
@@ -106,7 +122,7 @@ def train_cvae(data: str | Path, out_dir: str | Path, cfg: CVAETrainConfig, resu
             for s in range(0, len(val[0]), 250):
                 c, r, rr, t = (x[s:s + 250] for x in val)
                 mu, _ = net.encode(c, r, rr, t)
-                recs.append(rec_and_pose(c, r, rr, t, mu)[0])
+                recs.append(rec_and_pose(net, poser, c, r, rr, t, mu)[0])
         net.train()
         return {"val_rec_m2": torch.cat(recs).mean().item()}
 

@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# Retrain everything the shipped weights and docs/results.md come from, with one command:
+#   1. the `default` dataset (gnochi dataset build --preset default),
+#   2. the pose prior, the cVAE variants a, b, c and CapFix (variant d) with the `default`
+#      training preset (budgets: prior 14 min, each cVAE 28 min, CapFix 14 min),
+#   3. `gnochi eval` of all four variants -> docs/results_table.md.
+#
+#   bash scripts/train_default.sh [DATA_DIR] [WEIGHTS_DIR]      (defaults: data/default runs/default)
+#
+# Resumable: rerun the same command after an interruption. The dataset build resumes its
+# shards; each training stage resumes from its checkpoint, and a stage whose budget is spent
+# only re-exports its weights. On two cores, two single-threaded stages run at a time:
+#   core 1: prior -> cVAE c          core 2: cVAE b -> CapFix (needs prior + b) -> cVAE a
+# (about 70 min of training plus the evaluation). Set GNOCHI_SKIP_BUILD=1 to train on a
+# dataset that is already built, GNOCHI_SKIP_EVAL=1 to stop after training, and
+# GNOCHI_PRESET=tiny (+ GNOCHI_EVAL_ARGS, e.g. "--id-poses 5 --ood-poses 5") for a smoke run.
+# To ship the result: cp WEIGHTS_DIR/{prior,cvae,capfix}.npz gnochi_core/assets/weights/
+set -euo pipefail
+cd "$(dirname "$0")/.."
+DATA=${1:-data/default}
+W=${2:-runs/default}
+PRESET=${GNOCHI_PRESET:-default}
+mkdir -p "$W"
+if [ -x .venv/bin/gnochi ]; then GNOCHI=.venv/bin/gnochi; else GNOCHI=gnochi; fi
+"$GNOCHI" --help >/dev/null 2>&1 || { echo "gnochi is not installed: run 'bash scripts/test.sh' once (it sets up .venv with the [dev] extra)" >&2; exit 2; }
+
+if [ "${GNOCHI_SKIP_BUILD:-0}" != "1" ]; then
+    "$GNOCHI" dataset build --preset "$PRESET" --out "$DATA" --workers 2 --quiet
+fi
+
+# train STAGE NAME [ARGS...]: one single-threaded stage, resumed when its checkpoint exists
+train() {
+    local stage=$1 name=$2
+    shift 2
+    local resume=()
+    [ -f "$W/$name.ckpt.pt" ] && resume=(--resume)
+    "$GNOCHI" train "$stage" --data "$DATA" --out "$W" --preset "$PRESET" --threads 1 \
+        "${resume[@]}" "$@" > "$W/$name.log" 2>&1
+    echo "trained $name: $(tail -n 1 "$W/$name.log")"
+}
+
+# CapFix samples its conditioning poses from the prior: core 2 waits for core 1's prior
+marker="$W/.prior_ready"
+rm -f "$marker"
+wait_prior() {
+    while [ ! -f "$marker" ]; do
+        kill -0 "$core1" 2>/dev/null || { echo "the prior failed: see $W/prior.log" >&2; return 1; }
+        sleep 5
+    done
+}
+
+(train prior prior && touch "$marker" && train cvae cvae_c --variant c) &
+core1=$!
+(train cvae cvae --variant b && wait_prior && train capfix capfix && train cvae cvae_a --variant a) &
+core2=$!
+status=0
+wait "$core1" || status=1
+wait "$core2" || status=1
+[ "$status" = 0 ] || { echo "a training stage failed: see the logs in $W" >&2; exit 1; }
+
+if [ "${GNOCHI_SKIP_EVAL:-0}" != "1" ]; then
+    table=${GNOCHI_TABLE:-docs/results_table.md}
+    # shellcheck disable=SC2086
+    "$GNOCHI" eval --weights "$W" --data "$DATA" --workers 2 --markdown "$table" \
+        ${GNOCHI_EVAL_ARGS:-} --json > "$W/eval.json"
+    echo "wrote $table and $W/eval.json"
+fi
