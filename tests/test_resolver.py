@@ -319,6 +319,42 @@ def test_exact_sdf_path(body, cases):
     assert after["inter_cm3"] <= 1.0 and after["min_distance_m"] <= 0.01
 
 
+@pytest.mark.slow
+def test_rigid_sdf_path(body, cases):
+    """sdf='rigid' (the grids as rigid parts, the builder's choice) resolves the same cases
+    to the exact filter's bound: exact Inter <= 1 cm³ on nearly all, and contact kept."""
+    from gnochi_core.collision.resolver import resolve_pair
+    from gnochi_core.collision.resolver_check import check_pair
+
+    ok = 0
+    for _, pair in cases[:8]:
+        out, r = resolve_pair(body, pair, sdf="rigid")
+        assert r.steps >= 1
+        after = check_pair(body, out.a, out.b)
+        ok += after["inter_cm3"] <= 1.0 and after["min_distance_m"] <= 0.01
+    assert ok >= 7, ok
+
+
+def test_rigid_query_is_the_union_of_rigid_parts(body):
+    """PartSDF.pose(G, blend=False) equals the minimum over parts of each rigid grid, and
+    agrees with the exact walk away from the blend zones: on points within ~2 cm of the skin
+    of a random pose (0.3 rad per joint) half agree exactly and three quarters within 2 mm;
+    near strongly bent joints it is centimetres off (95th percentile ~1.7 cm)."""
+    from gnochi_core.collision.sdf_fast import load_part_sdf
+
+    sdf = load_part_sdf()
+    rng = np.random.default_rng(3)
+    aa = rng.normal(0.0, 0.3, (24, 3))
+    out = body.forward(aa)
+    pts = out.vertices[rng.choice(len(out.vertices), 3000, replace=False)]
+    pts = pts + rng.normal(0.0, 0.02, pts.shape)
+    rigid = sdf.pose(out.transforms, blend=False).sdf(pts)
+    per_part = np.stack([sdf.pose(out.transforms, blend=False).sdf(pts, parts=[j]) for j in range(24)])
+    np.testing.assert_allclose(rigid, per_part.min(0), atol=1e-6)
+    err = np.abs(rigid - sdf.pose(out.transforms).sdf(pts))
+    assert np.median(err) < 1e-4 and np.percentile(err, 75) < 2e-3, np.percentile(err, [50, 75])
+
+
 def test_fast_refine_path_is_numpy_only():
     """The copilot's refine: R alone, C fixed, fast SDF, with torch/igl/scipy unimportable."""
     from numpy_only import run_numpy_only

@@ -47,7 +47,9 @@ class ResolverConfig:
     direction (0 = the closest-point normal alone); watch_band (m) beyond the clearance
     within which vertices are watched and held on the surface when a step would push them
     in; active_set_iters, re-solves per step that grow the active set that way.
-    Queries: sdf "fast" (numpy grids), "exact" (libigl) or "auto" (fast when the grids exist
+    Queries: sdf "fast" (numpy grids), "rigid" (the same grids as rigid parts, no
+    blend-zone walk: about 2x faster, cm off near bent joints; the dataset builder's choice,
+    whose exact check decides what is kept), "exact" (libigl) or "auto" (fast when the grids exist
     for the body); band (m): capsule culling distance; cull: query only vertices near the
     other body (False queries every vertex: the bench baseline); max_queries: at most this
     many vertices per body and kind (other body, own parts) in one step, a shifting stride

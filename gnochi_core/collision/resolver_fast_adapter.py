@@ -32,14 +32,16 @@ def load_part_sdf(body):
     return sdf
 
 
-def fast_query(part_sdf, posed, points: np.ndarray, parts=None):
+def fast_query(part_sdf, posed, points: np.ndarray, parts=None, blend: bool = True):
     """(d (n,), outward unit normals (n, 3)) of world points against a posed body; parts:
     (n, 24) bool of the parts each point may be tested against (None = all). Points no
-    allowed part covers get the grid's `far` distance (no contact)."""
-    pp = posed.cache.get("fast")
+    allowed part covers get the grid's `far` distance (no contact). blend=False: rigid parts
+    (`PartSDF.pose`)."""
+    key = "fast" if blend else "rigid"
+    pp = posed.cache.get(key)
     if pp is None:
-        pp = part_sdf.pose(posed.G)
-        posed.cache["fast"] = pp
+        pp = part_sdf.pose(posed.G, blend=blend)
+        posed.cache[key] = pp
     if len(points) == 0:
         return np.zeros(0), np.zeros((0, 3))
     d, g = pp.sdf_and_grad(points, parts=parts)

@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["PosedBody", "ExactSdf", "FastSdf", "make_backend", "fast_available", "SDF_KINDS"]
 
-SDF_KINDS = ("auto", "fast", "exact")
+SDF_KINDS = ("auto", "fast", "rigid", "exact")
 
 
 @dataclass
@@ -91,19 +91,22 @@ class ExactSdf:
 
 
 class FastSdf:
-    """The numpy per-part SDF grids of `sdf_fast` (numpy only; parts masks supported)."""
+    """The numpy per-part SDF grids of `sdf_fast` (numpy only; parts masks supported).
+    blend=False is kind "rigid": the grids as rigid parts, no blend-zone walk (faster,
+    approximate near joints; see `PartSDF.pose`)."""
 
-    kind = "fast"
     supports_parts = True
 
-    def __init__(self, part_sdf, weights: np.ndarray):
+    def __init__(self, part_sdf, weights: np.ndarray, blend: bool = True):
         self.part_sdf = part_sdf
+        self.blend = bool(blend)
+        self.kind = "fast" if self.blend else "rigid"
         self._nj = np.asarray(weights).shape[1]
 
     def query(self, posed: PosedBody, points: np.ndarray, parts=None):
         from .resolver_fast_adapter import fast_query
 
-        d, n = fast_query(self.part_sdf, posed, points, parts)
+        d, n = fast_query(self.part_sdf, posed, points, parts, blend=self.blend)
         return d, n, None
 
 
@@ -137,16 +140,17 @@ def fast_available(body) -> bool:
 
 
 def make_backend(kind: str, body):
-    """A back end for a `Body`: "fast" (numpy grids, needs the SDF asset), "exact" (igl), or
-    "auto" (fast when its grids load for this body, else exact)."""
+    """A back end for a `Body`: "fast" (numpy grids, needs the SDF asset), "rigid" (the same
+    grids as rigid parts), "exact" (igl), or "auto" (fast when its grids load for this body,
+    else exact)."""
     if kind == "auto":
         kind = "fast" if fast_available(body) else "exact"
         if kind == "exact":
             log.info("resolver: numpy SDF grids unavailable for this body; using libigl")
     if kind == "exact":
         return ExactSdf(body.faces, body.weights)
-    if kind == "fast":
+    if kind in ("fast", "rigid"):
         from .resolver_fast_adapter import load_part_sdf
 
-        return FastSdf(load_part_sdf(body), body.weights)
+        return FastSdf(load_part_sdf(body), body.weights, blend=kind == "fast")
     raise ValueError(f"sdf must be one of {SDF_KINDS}, got {kind!r}")

@@ -234,9 +234,15 @@ class PartSDF:
     def num_vertices(self) -> int:
         return len(self._rest_v)
 
-    def pose(self, G) -> "PosedPartSDF":
-        """G (24, 4, 4) world joint transforms -> a `PosedPartSDF` to query many times."""
-        return PosedPartSDF(self, _as_transforms(G))
+    def pose(self, G, *, blend: bool = True) -> "PosedPartSDF":
+        """G (24, 4, 4) world joint transforms -> a `PosedPartSDF` to query many times.
+
+        blend=False: every part is a rigid grid and the distance is their union (minimum), as
+        in COAP: no walk on the posed mesh in the blend zones near joints, so about twice as
+        fast in the resolver, but off there: within 2 cm of the skin of a random pose, half the
+        points agree with the walk and 3/4 within 2 mm, the 95th percentile is ~1.7 cm. Good
+        enough for the dataset builder's resolver, whose exact check decides what is kept."""
+        return PosedPartSDF(self, _as_transforms(G), blend=blend)
 
     def sdf(self, points, G, *, parts=None) -> np.ndarray:
         """Signed distance (...,) float32 of points (..., 3) to the body posed by G."""
@@ -250,8 +256,9 @@ class PartSDF:
 class PosedPartSDF:
     """A `PartSDF` at one pose (built by `PartSDF.pose`); cheap to query many times."""
 
-    def __init__(self, owner: PartSDF, G: np.ndarray):
+    def __init__(self, owner: PartSDF, G: np.ndarray, *, blend: bool = True):
         self._o = owner
+        self._blend_zones = bool(blend)
         R = G[:, :3, :3]
         t = G[:, :3, 3]
         tA = t - np.einsum("kab,kb->ka", R, owner.rest_joints)  # x_posed = R x_rest + tA
@@ -386,6 +393,17 @@ class PosedPartSDF:
             q, idx = q.take(keep, axis=0), idx.take(keep)
         v, g = trilinear(o, part, q, grad=grad)
         ok = ~np.isnan(v)
+        if not self._blend_zones:  # rigid parts, union: the smallest signed value wins
+            ok = np.flatnonzero(ok)
+            w = idx.take(ok)
+            vv = v.take(ok)
+            b = np.flatnonzero(vv < val.take(w))
+            wb = w.take(b)
+            val[wb] = vv.take(b)
+            rank[wb] = np.abs(vv.take(b))
+            if grad:
+                gout[wb] = g.take(ok.take(b), axis=0) @ self._RT[j]
+            return
         code = face_at(o, part, q)
         rig = np.flatnonzero(ok & (code < 0))
         if rig.size:

@@ -141,10 +141,13 @@ PRESETS: dict[str, BuildConfig] = {
     # paper's VPoser comes from other data). 15 resolver steps kept as many pairs as 25 on a
     # 132-item sample of all archetypes (82 each) at 0.64x the resolve time; doubling the
     # per-iteration caps (0.5 rad, 6 cm) kept the same 21 of 22 intersecting hug, side-hug,
-    # dance and back-to-back variants at 0.75x the CPU time.
+    # dance and back-to-back variants at 0.75x the CPU time; the rigid-part SDF (no
+    # blend-zone walk) kept 20 of those 22 at 0.45x the resolve time (the exact check still
+    # decides what is kept).
     "default": BuildConfig(
         preset="default", variants=10, shard_base_pairs=32, projection="limits",
-        resolver_options={"max_steps": 15, "max_rotation": 0.5, "max_translation": 0.06},
+        resolver_options={"max_steps": 15, "max_rotation": 0.5, "max_translation": 0.06,
+                          "sdf": "rigid"},
         synth={"archetypes": "all", "total_groups": 100, "pairs_per_group": 32},
         bvh=_bvh_default(),
         hi4d=_hi4d_default(),
