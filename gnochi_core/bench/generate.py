@@ -3,8 +3,9 @@
 - ``generate_10``: 10 reactions with CapFix (decode + CapFix + world placement), against the
   torch forward of the same networks on the CPU (1 thread), same inputs.
 - ``interpolate_decode``: one slerp + decode (the Blender slider), against the torch decoder.
-- ``refine``: the exact refine (resolver on R alone, C fixed, numpy fast SDF) per reaction,
-  against the same resolver on igl's exact signed distance.
+- ``refine``: the exact refine (resolver on R alone, C fixed: numpy rigid-part grids, then the
+  fast SDF's exact blend-zone walk) per reaction, against the resolver on igl's exact signed
+  distance.
 - ``diagnostics``: the numpy contact estimate per reaction, against the exact voxel check.
 """
 
@@ -57,17 +58,14 @@ def run(repeat: int = 7) -> dict:
     from gnochi_core.collision.resolver import resolve_poses
 
     aa, tr = cp.decode_poses(pose, z[:3])
-    sdf = cp.part_sdf
 
-    def refine(kind):
-        def f():
-            for i in range(len(aa)):
-                resolve_poses(cp.body, pose.axis_angle, pose.transl, aa[i], tr[i], fixed=("a",),
-                              sdf=sdf if kind == "fast" else "exact")
-        return f
+    def refine_exact():
+        for i in range(len(aa)):
+            resolve_poses(cp.body, pose.axis_angle, pose.transl, aa[i], tr[i], fixed=("a",), sdf="exact")
 
-    ours = median_time(refine("fast"), max(1, repeat // 2)) / len(aa)
-    base = median_time(refine("exact"), 1) / len(aa)
+    # the Copilot's own refine (rigid-part grids, then the exact blend-zone walk)
+    ours = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
+    base = median_time(refine_exact, 1) / len(aa)
     out["refine"] = figure(ours * 1e3, "ms", "same resolver on igl exact SDF", base * 1e3, False)
 
     from gnochi_core.collision.metrics import check_pair
