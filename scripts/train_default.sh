@@ -10,8 +10,9 @@
 # Resumable: rerun the same command after an interruption. The dataset build resumes its
 # shards; each training stage resumes from its checkpoint, and a stage whose budget is spent
 # only re-exports its weights. On two cores, two single-threaded stages run at a time:
-#   core 1: prior -> cVAE c          core 2: cVAE b -> CapFix (needs prior + b) -> cVAE a
-# (about 70 min of training plus the evaluation). Set GNOCHI_SKIP_BUILD=1 to train on a
+#   core 1: prior -> cVAE a -> cVAE c          core 2: cVAE b -> CapFix (needs prior + b)
+# (the shipped set, prior + b + CapFix, and variant a after 42 min; c after 70 min; then
+# the evaluation). Set GNOCHI_SKIP_BUILD=1 to train on a
 # dataset that is already built, GNOCHI_SKIP_EVAL=1 to stop after training, and
 # GNOCHI_PRESET=tiny (+ GNOCHI_EVAL_ARGS, e.g. "--id-poses 5 --ood-poses 5") for a smoke run.
 # To ship the result: cp WEIGHTS_DIR/{prior,cvae,capfix}.npz gnochi_core/assets/weights/
@@ -49,9 +50,9 @@ wait_prior() {
     done
 }
 
-(train prior prior && touch "$marker" && train cvae cvae_c --variant c) &
+(train prior prior && touch "$marker" && train cvae cvae_a --variant a && train cvae cvae_c --variant c) &
 core1=$!
-(train cvae cvae --variant b && wait_prior && train capfix capfix && train cvae cvae_a --variant a) &
+(train cvae cvae --variant b && wait_prior && train capfix capfix) &
 core2=$!
 status=0
 wait "$core1" || status=1
