@@ -9,6 +9,13 @@ rest-pose-aware retargeting, world-to-basis) is `gnochi_core.data.retarget`; gen
 The conditioning armature is only ever read, from the evaluated depsgraph (so constraints, IK
 and drivers count). Caches (the Copilot, retargeters, bone-map status) are per session and
 keyed by everything they depend on.
+
+A generated Rigify rig as the reaction (`control_plan`): its DEF- bones follow constraints, so
+the pose goes onto its controls (`bone_maps.rigify_control_map`, targets from
+`retarget.ControlDrive`): the limbs are switched to FK, each level of controls is set through
+``pose_bone.matrix`` once the levels above it are evaluated (the rig's own MCH parents and
+follow sliders count), the twist tweaks take what is left, and the evaluated DEF- bones are
+measured against the pose (`write_error`).
 """
 
 from __future__ import annotations
@@ -19,13 +26,14 @@ from mathutils import Matrix
 
 from gnochi_core.body.skeleton import JOINT_NAMES
 from gnochi_core.data import retarget as rt
-from gnochi_core.data.bone_maps import PRESET_DESCRIPTIONS, detect_bone_map
+from gnochi_core.data.bone_maps import PRESET_DESCRIPTIONS, detect_bone_map, rigify_control_map
 from gnochi_core.data.posefile import Pose
 
 REACTION_NAME = "GNOCHI reaction"
 BODY_NAME = "GNOCHI body"
 _SCALE_TOL = 1e-4
-_cache: dict = {"copilot": None, "body": None, "retargeters": {}, "maps": {}}
+_cache: dict = {"copilot": None, "body": None, "retargeters": {}, "maps": {}, "plans": {},
+                "write_error": {}}
 
 
 # ------------------------------------------------------------------------ core objects
@@ -56,7 +64,7 @@ def body():
 
 
 def clear_caches() -> None:
-    _cache.update(copilot=None, body=None, retargeters={}, maps={})
+    _cache.update(copilot=None, body=None, retargeters={}, maps={}, plans={}, write_error={})
 
 
 # ------------------------------------------------------------------- bpy <-> numpy
@@ -185,9 +193,14 @@ def _written_bones(r: rt.Retargeter) -> list[int]:
 
 def write_pose(obj, pose: Pose, *, ground_scale: float | None = None) -> list[str]:
     """Pose the armature like `pose` (our world frame) through its bone map; returns the names
-    of the bones written. Only matrix_basis of mapped bones (and their ancestors) changes;
+    of the bones written. Only matrix_basis of mapped bones (and their ancestors) changes, or, on
+    a generated Rigify rig, of its controls (and its IK_FK switches, see `control_plan`);
     keyframes are never touched."""
     r = retargeter(obj, ground_scale=ground_scale)
+    plan = control_plan(obj, r)
+    if plan is not None:
+        return _write_controls(obj, r, plan, pose)
+    _cache["write_error"].pop(obj.name, None)
     scale = _uniform_scale(obj, np.array(obj.matrix_world, dtype=np.float64))
     basis = rt.world_to_basis(r.rig, r.from_smpl(pose.axis_angle, pose.transl))
     basis[..., :3, 3] /= scale  # bone-local translations in the armature's own unit
@@ -203,20 +216,195 @@ def write_pose(obj, pose: Pose, *, ground_scale: float | None = None) -> list[st
     return names
 
 
+def _key_rotation(pb, frame: float) -> bool:
+    path = {"QUATERNION": "rotation_quaternion",
+            "AXIS_ANGLE": "rotation_axis_angle"}.get(pb.rotation_mode, "rotation_euler")
+    return pb.keyframe_insert(path, frame=frame, group=pb.name)
+
+
 def keyframe_pose(obj, frame: float) -> int:
-    """Key the bones GNOCHI writes (rotation; location of the pelvis bone) at `frame`."""
+    """Key the bones GNOCHI writes (rotation; location of the pelvis bone, or of a Rigify rig's
+    torso, and its IK_FK switches) at `frame`. Returns how many bones were keyed."""
     r = retargeter(obj)
+    plan = control_plan(obj, r)
+    if plan is not None:
+        keyed = 0
+        for name in plan.map.written:
+            pb = obj.pose.bones[name]
+            ok = _key_rotation(pb, frame)
+            if name == plan.map.root:
+                ok = pb.keyframe_insert("location", frame=frame, group=name) and ok
+            keyed += bool(ok)
+        for bone, prop, _ in plan.map.switches:
+            obj.pose.bones[bone].keyframe_insert(f'["{prop}"]', frame=frame, group=bone)
+        return keyed
     pelvis = int(r.bone[0])
     keyed = 0
     for b in _written_bones(r):
         pb = obj.pose.bones[r.rig.names[b]]
-        path = {"QUATERNION": "rotation_quaternion",
-                "AXIS_ANGLE": "rotation_axis_angle"}.get(pb.rotation_mode, "rotation_euler")
-        ok = pb.keyframe_insert(path, frame=frame, group=pb.name)
+        ok = _key_rotation(pb, frame)
         if b == pelvis:
             ok = pb.keyframe_insert("location", frame=frame, group=pb.name) and ok
         keyed += bool(ok)
     return keyed
+
+
+# -------------------------------------------------------------- control rigs (Rigify)
+_SOLVE_PASSES = 4      # passes over the control levels before giving up on convergence
+_SOLVE_TOL = 1e-4      # radians / armature units: a control within this of its target is set
+_TWIST_PASSES = 3
+_WARN_DEG = 2.0        # write_error above this (degrees) is reported by Generate
+
+
+class _Plan:
+    """A rig's controls: the `ControlMap` (names) and its `ControlDrive` (math)."""
+
+    def __init__(self, cmap, drive):
+        self.map, self.drive = cmap, drive
+
+
+def _rigify_type(pb) -> str:
+    """A metarig bone's Rigify rig type ('' elsewhere); read with or without Rigify enabled."""
+    t = getattr(pb, "rigify_type", None)
+    if t is None:
+        get = getattr(pb, "bl_system_properties_get", None)  # Blender 5.0+: add-on properties
+        props = get() if get is not None else pb
+        t = props.get("rigify_type") if props is not None else None
+    return str(t or "")
+
+
+def _depends(obj) -> dict:
+    """{bone: [bones its constraints read]} (same armature only): what `ControlDrive.levels`
+    needs beyond the parents (Rigify's ORG bones copy their controls)."""
+    out = {}
+    for pb in obj.pose.bones:
+        subs = []
+        for c in pb.constraints:
+            if getattr(c, "target", None) == obj:
+                subs += [getattr(c, "subtarget", ""), getattr(c, "pole_subtarget", "")]
+            subs += [t.subtarget for t in getattr(c, "targets", ()) if t.target == obj]
+        subs = [b for b in subs if b]
+        if subs:
+            out[pb.name] = subs
+    return out
+
+
+def control_plan(obj, r: rt.Retargeter | None = None) -> _Plan | None:
+    """How GNOCHI poses this armature: None to write its mapped bones directly; a `_Plan` of its
+    controls when the mapped bones are a generated Rigify rig's DEF- bones (they follow
+    constraints). Raises ValueError naming the fix for a Rigify metarig, or for a Rigify rig
+    whose DEF- bones follow constraints but which lacks the controls."""
+    r = retargeter(obj) if r is None else r
+    bones = obj.pose.bones
+    mapped = [bones[b] for b in r.mapping.values()]
+    if any(_rigify_type(pb) for pb in mapped):
+        raise ValueError(
+            f"{obj.name!r} is a Rigify metarig (a template: posing it moves no rig). Generate the "
+            "rig (select the metarig, then Object Data Properties > Rigify > Generate Rig) and "
+            "pick the generated rig as the reaction")
+    if not all(pb.name.startswith("DEF-") for pb in mapped) or not any(pb.constraints for pb in mapped):
+        return None  # any other rig, or DEF- bones without constraints (an exported deform rig)
+    hit = _cache["plans"].get(id(r.rig))
+    if hit is None or hit[0] is not r.rig:
+        try:
+            cmap = rigify_control_map(r.mapping, r.rig.names)
+        except ValueError as e:
+            raise ValueError(f"{obj.name!r}: {e}") from None
+        drive = rt.ControlDrive(r.rig, cmap.drives, cmap.root, cmap.pivot, cmap.twist,
+                                depends=_depends(obj), swing_only=cmap.swing_only)
+        if len(_cache["plans"]) > 16:
+            _cache["plans"].clear()
+        hit = _cache["plans"][id(r.rig)] = (r.rig, _Plan(cmap, drive))
+    return hit[1]
+
+
+def check_reaction(obj) -> None:
+    """Raise ValueError (naming the fix) when GNOCHI cannot pose this armature as the reaction."""
+    bone_map_of(obj)
+    control_plan(obj)
+
+
+def reaction_status(obj) -> str:
+    """'' when GNOCHI can pose this (mapped) armature as the reaction, else why not (panel)."""
+    try:
+        control_plan(obj)
+    except ValueError as e:
+        return str(e)
+    return ""
+
+
+def _to_armature(obj, frames_ours: np.ndarray) -> np.ndarray:
+    """Rigid frames in our world -> Blender armature space (pose_bone.matrix; no bone scale)."""
+    mw = np.array(obj.matrix_world, dtype=np.float64)
+    f = rt.gnochi_to_blender(frames_ours)
+    f[..., :3, :3] *= _uniform_scale(obj, mw)
+    return np.linalg.inv(mw) @ f
+
+
+def _evaluated(obj) -> tuple[np.ndarray, np.ndarray]:
+    """(armature-space pose matrices, our-world rigid frames) of every bone, evaluated now."""
+    bpy.context.view_layer.update()
+    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    arm = _matrices(ev.pose.bones, "matrix")
+    return arm, _to_ours(np.array(ev.matrix_world, dtype=np.float64) @ arm)
+
+
+def _write_controls(obj, r: rt.Retargeter, plan: _Plan, pose: Pose) -> list[str]:
+    cmap, drive = plan.map, plan.drive
+    P = r.from_smpl(pose.axis_angle, pose.transl)  # the deform bones' targets, our world
+    target = _to_armature(obj, drive.targets(P))
+    bones = obj.pose.bones
+    # 1. FK on, the trunk's other controls and the twist tweaks at rest
+    for bone, prop, value in cmap.switches:
+        bones[bone][prop] = value
+    for name in (*cmap.rest, *drive.tweaks):
+        bones[name].matrix_basis = Matrix.Identity(4)
+    obj.update_tag()  # drivers read the switches
+    # 2. Controls level by level, each through its evaluated parent (pose_bone.matrix)
+    index = np.array([r.rig.index(c) for c in drive.controls])
+    for _ in range(_SOLVE_PASSES):
+        for level in drive.levels:
+            bpy.context.view_layer.update()
+            for k in level:
+                pb = bones[drive.controls[k]]
+                pb.matrix = Matrix(target[k].tolist())
+                if pb.name != drive.root:
+                    pb.location = (0.0, 0.0, 0.0)  # FK controls turn: round-off only
+                pb.scale = (1.0, 1.0, 1.0)
+        arm, world = _evaluated(obj)
+        got = arm[index]  # turned like their targets; the root (first) placed too
+        err = max(float(rt.rotation_angle(got[:, :3, :3], target[:, :3, :3]).max()),
+                  float(np.abs(got[0, :3, 3] - target[0, :3, 3]).max()))
+        if err < _SOLVE_TOL:
+            break
+    # 3. What Rigify's twist distribution leaves goes on the tweaks (Y rotation)
+    for _ in range(_TWIST_PASSES if drive.tweaks else 0):
+        angles = drive.twist(P, world)
+        if np.abs(angles).max() < _SOLVE_TOL:
+            break
+        for name, a in zip(drive.tweaks, angles):
+            pb = bones[name]
+            pb.matrix_basis = pb.matrix_basis @ Matrix.Rotation(float(a), 4, "Y")
+        _, world = _evaluated(obj)
+    # 4. Honest: how far the evaluated DEF- bones are from the pose
+    angle, dist = drive.deform_error(P, world)
+    _cache["write_error"][obj.name] = (float(np.degrees(angle.max())), float(dist.max()))
+    return list(cmap.written)
+
+
+def write_error(obj) -> tuple[float, float] | None:
+    """After `write_pose` on a control rig: the largest angle (degrees) and head distance (world
+    units) between an evaluated mapped DEF- bone and the pose; None for rigs written directly."""
+    return _cache["write_error"].get(obj.name)
+
+
+def write_warning(obj) -> str:
+    """A status line when the last `write_pose` left the DEF- bones off the pose ('' if not)."""
+    err = write_error(obj)
+    if err is None or err[0] <= _WARN_DEG:
+        return ""
+    return (f"{obj.name!r}: its DEF- bones are up to {err[0]:.1f} deg off the reaction (check "
+            "the rig's edited constraints and drivers)")
 
 
 # ------------------------------------------------------------------- the GNOCHI body

@@ -92,7 +92,7 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             pose_c, r_c = bridge.read_pose(cond, context.evaluated_depsgraph_get())
             reaction = settings.reaction
             if reaction is not None:
-                bridge.bone_map_of(reaction)  # unmapped reaction: fail before generating
+                bridge.check_reaction(reaction)  # unmapped, or Rigify without controls: fail now
             wm.progress_update(1)
             # 2. Generate
             cp = bridge.copilot()
@@ -118,6 +118,10 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             wm.progress_end()
         dt = time.perf_counter() - t0
         state.status = f"{len(reactions)} candidates in {dt:.2f} s"
+        warning = bridge.write_warning(reaction)
+        if warning:
+            state.status += f". {warning}"
+            self.report({"WARNING"}, warning)
         self.report({"INFO"}, state.status)
         return {"FINISHED"}
 

@@ -21,12 +21,15 @@ def _rig_status(layout, obj, what: str) -> None:
     row = layout.row(align=True)
     row.prop(obj.gnochi, "bone_map", text="")
     preset, n, error = bridge.bone_map_status(obj)
-    if preset is not None:
+    if preset is not None and what == "Reaction":
+        error = bridge.reaction_status(obj)
+    if preset is not None and not error:
         row.label(text=f"{bridge.preset_label(preset)}: {n}/24", icon="CHECKMARK")
         return
     box = layout.box()
     box.alert = True
-    box.label(text=f"{what}: bones missing", icon="ERROR")
+    box.label(text=f"{what}: bones missing" if preset is None else f"{what}: cannot be posed",
+              icon="ERROR")
     col = box.column(align=True)
     for line in _wrap(error, 48):
         col.label(text=line)

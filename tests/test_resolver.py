@@ -340,7 +340,7 @@ def test_rigid_query_is_the_union_of_rigid_parts(body):
     agrees with the exact walk away from the blend zones: on points within ~2 cm of the skin
     of a random pose (0.3 rad per joint) half agree exactly and three quarters within 2 mm;
     near strongly bent joints it is centimetres off (95th percentile ~1.7 cm)."""
-    from gnochi_core.collision.sdf_fast import load_part_sdf
+    from gnochi_core.collision.sdf_fast import load_part_sdf, sdf_naive_min
 
     sdf = load_part_sdf()
     rng = np.random.default_rng(3)
@@ -349,8 +349,8 @@ def test_rigid_query_is_the_union_of_rigid_parts(body):
     pts = out.vertices[rng.choice(len(out.vertices), 3000, replace=False)]
     pts = pts + rng.normal(0.0, 0.02, pts.shape)
     rigid = sdf.pose(out.transforms, blend=False).sdf(pts)
-    per_part = np.stack([sdf.pose(out.transforms, blend=False).sdf(pts, parts=[j]) for j in range(24)])
-    np.testing.assert_allclose(rigid, per_part.min(0), atol=1e-6)
+    # the culled twin of the benchmark's unculled baseline (every point through all 24 grids)
+    np.testing.assert_allclose(rigid, sdf_naive_min(sdf, pts, out.transforms), atol=1e-6)
     err = np.abs(rigid - sdf.pose(out.transforms).sdf(pts))
     assert np.median(err) < 1e-4 and np.percentile(err, 75) < 2e-3, np.percentile(err, [50, 75])
 

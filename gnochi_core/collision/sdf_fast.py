@@ -159,6 +159,8 @@ class PartSDF:
     steps = 8
     #: extra rounds that try every face around a vertex where a walk stopped
     fan_rounds = 2
+    #: an answer this far inside (m) is trusted for the sign over a nearer outside one
+    sign_tolerance = 2.5e-3
 
     def __init__(self, arrays: dict, *, meta: dict | None = None, body_sha256: str = ""):
         self.meta = dict(meta or {})
@@ -321,6 +323,8 @@ class PosedPartSDF:
         n = len(P)
         rank = np.full(n, np.inf, dtype=np.float32)
         val = np.full(n, o.far, dtype=np.float32)
+        # some part's answer puts the point inside by more than the grids' error
+        self._inside = np.zeros(n, dtype=bool)
         gout = np.zeros((n, 3), dtype=np.float32) if grad else None
         pending = []
         # Pass 1: rigid answers, for every part whose posed bounding sphere holds the point
@@ -361,17 +365,31 @@ class PosedPartSDF:
                 wb = idx.take(b)
                 for dst, src in zip(best, res):
                     dst[wb] = src.take(b, axis=0)
-            # Pass 3: where a walk won, try the faces around the vertex it stopped on; sign
-            win = np.flatnonzero(best[1] < rank * rank)
-            if win.size:
-                p = P.take(win, axis=0)
-                allowed = None if mask is None else mask[win]
-                state = self._fan_refine(p, tuple(a.take(win, axis=0) for a in best), allowed)
+            # Pass 3: where a walk won (or came within the sign tolerance of the best answer),
+            # try the faces around the vertex it stopped on; sign
+            near = rank + o.sign_tolerance
+            cand = np.flatnonzero(best[1] < near * near)
+            if cand.size:
+                p = P.take(cand, axis=0)
+                allowed = None if mask is None else mask[cand]
+                state = self._fan_refine(p, tuple(a.take(cand, axis=0) for a in best), allowed)
                 bv, brank, bg = self._signed(p, state)
-                rank[win] = brank
-                val[win] = bv
+                self._inside[cand[bv < -o.sign_tolerance]] = True
+                won = np.flatnonzero(brank < rank.take(cand))
+                win = cand.take(won)
+                rank[win] = brank.take(won)
+                val[win] = bv.take(won)
                 if grad:
-                    gout[win] = bg
+                    gout[win] = bg.take(won, axis=0)
+        # The nearest surface may be another part's, outside of it, while the point lies
+        # inside this one (the medial zone between two touching limbs): the union of the parts
+        # is inside the body, so a confident inside answer decides the sign. The nearest
+        # feature still gives the magnitude; flipping it flips its gradient too.
+        flip = np.flatnonzero(self._inside & (val > 0) & (val < o.far))
+        if flip.size:
+            val[flip] = -val[flip]
+            if grad:
+                gout[flip] = -gout[flip]
         if grad:
             nrm = np.sqrt(np.einsum("ni,ni->n", gout, gout))
             np.divide(gout, np.maximum(nrm, 1e-12)[:, None], out=gout)
@@ -409,6 +427,7 @@ class PosedPartSDF:
         if rig.size:
             a = np.abs(v.take(rig))
             w = idx.take(rig)
+            self._inside[w[v.take(rig) < -o.sign_tolerance]] = True
             b = np.flatnonzero(a < rank.take(w))
             wb = w.take(b)
             rank[wb] = a.take(b)

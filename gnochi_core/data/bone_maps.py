@@ -34,12 +34,23 @@ Joint roles when a rig lacks a bone (`REQUIRED_JOINTS`, `INTERPOLATED_JOINTS`,
   nearest mapped neighbours on the pelvis-spine-neck-head chain equally (retarget.py).
 - identity: collars, feet (toes) and hands. A missing one keeps the identity parent-local
   rotation (its child, if mapped, carries the whole world rotation).
+
+Control rigs (`rigify_control_map`): a generated Rigify rig is read from its DEF- bones, but those
+follow constraints (Copy Transforms / Stretch To from ORG, MCH and tweak bones), so a pose is
+written onto the controls an animator keys: the FK chain (``spine_fk``.., ``neck``, ``head``,
+``shoulder.L``, ``upper_arm_fk.L``, ``forearm_fk.L``, ``hand_fk.L``, ``thigh_fk.L``, ``shin_fk.L``,
+``foot_fk.L``, ``toe_fk.L``; ``f_index/middle/ring/pinky.01.L`` for SMPL's hand joint), ``torso``
+for the placement, the Y-twist tweaks (``upper_arm_tweak.L``, ``thigh_tweak.L``,
+``tweak_spine.001``..) where Rigify takes a DEF bone's twist from a neighbour, ``hips`` /
+``chest`` back at rest, and ``IK_FK`` = 1 (FK) on ``upper_arm_parent.L`` / ``thigh_parent.L``.
+The math is `retarget.ControlDrive`.
 """
 
 from __future__ import annotations
 
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES
@@ -47,7 +58,8 @@ from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES
 __all__ = [
     "PRESETS", "PRESET_DESCRIPTIONS", "REQUIRED_JOINTS", "SPINE_JOINTS", "INTERPOLATED_JOINTS",
     "IDENTITY_JOINTS", "BONEMAP_FORMAT", "detect_bone_map", "preset_bone_map", "check_bone_map",
-    "normalize_bone_name", "read_bone_map", "write_bone_map",
+    "normalize_bone_name", "read_bone_map", "write_bone_map", "ControlMap", "RIGIFY_CONTROLS",
+    "rigify_control_map",
 ]  # fmt: skip
 
 BONEMAP_FORMAT = "gnochi-bonemap/1"
@@ -330,3 +342,92 @@ def read_bone_map(path: str | Path) -> tuple[str, dict[str, str]]:
     if not isinstance(m, dict) or not all(isinstance(v, str) for v in m.values()):
         raise ValueError(f'{path}: "map" must be an object {{smpl_joint: bone_name}}')
     return str(obj.get("name", path.stem)), dict(m)
+
+
+# ------------------------------------------------------------------------- control rigs
+@dataclass(frozen=True)
+class ControlMap:
+    """Which controls pose a rig whose deform bones follow constraints (`rigify_control_map`).
+
+    drives: ``{control: deform bone}``: the control moves rigidly with that deform bone's body
+    part. root: the control that also takes a location; pivot: the bone whose rest head is the
+    point the root turns the trunk about (the root follows the driven deform bone whose head is
+    nearest it). twist: ``{deform bone: tweak}``: a tweak whose Y rotation twists that deform bone.
+    swing_only: deform bones whose twist the rig takes from elsewhere, with no tweak for it (the
+    finger bases follow the palm's twist). rest: controls put back at rest. switches: ``(bone,
+    custom property, value)`` to set (FK).
+    """
+
+    drives: dict
+    root: str
+    pivot: str
+    twist: dict
+    swing_only: tuple
+    rest: tuple
+    switches: tuple
+
+    @property
+    def written(self) -> tuple[str, ...]:
+        """Every bone whose pose the map writes (and Keyframe keys)."""
+        out = [self.root, *self.rest, *self.drives, *self.twist.values()]
+        return tuple(dict.fromkeys(out))
+
+
+#: Generated Rigify human: the FK control of each SMPL joint's DEF- bone ('{s}': L / R). The spine
+#: joints take ``spine_fk`` plus the mapped DEF-spine bone's suffix (DEF-spine.002 -> spine_fk.002),
+#: Rigify's own naming, so both spine layouts (rigify, rigify_mpfb) resolve.
+RIGIFY_CONTROLS: dict[str, str] = {
+    "neck": "neck", "head": "head",
+    **{f"{side}_{k}": v.format(s=s) for side, s in (("left", "L"), ("right", "R")) for k, v in {
+        "collar": "shoulder.{s}", "shoulder": "upper_arm_fk.{s}", "elbow": "forearm_fk.{s}",
+        "wrist": "hand_fk.{s}", "hand": "f_middle.01.{s}", "hip": "thigh_fk.{s}",
+        "knee": "shin_fk.{s}", "ankle": "foot_fk.{s}", "foot": "toe_fk.{s}"}.items()},
+}  # fmt: skip
+#: Rigify takes these DEF- bones' twist from a neighbour (the first upper-arm / thigh segment
+#: from the shoulder / pelvis, the spine from the bone below): their tweak's Y rotation adds it.
+_RIGIFY_TWIST = {"DEF-upper_arm.{s}": "upper_arm_tweak.{s}", "DEF-thigh.{s}": "thigh_tweak.{s}"}
+_RIGIFY_SWITCHES = ("upper_arm_parent.{s}", "thigh_parent.{s}")
+_RIGIFY_SPINE = ("pelvis", "spine1", "spine2", "spine3")
+
+
+def rigify_control_map(mapping: dict[str, str], bone_names) -> ControlMap:
+    """The controls that pose a generated Rigify rig whose DEF- bones `mapping` maps.
+
+    mapping: ``{smpl_joint: DEF- bone}`` (the ``rigify`` / ``rigify_mpfb`` preset on the rig).
+    Raises ValueError naming the controls the rig lacks and the fix (a metarig, or a rig with
+    DEF- bones only, has none of them)."""
+    names = set(str(b) for b in bone_names)
+    drives: dict[str, str] = {}
+    wanted = ["torso"]
+    for joint, bone in mapping.items():
+        if joint in _RIGIFY_SPINE:
+            if not bone.startswith("DEF-spine"):
+                continue
+            control = "spine_fk" + bone[len("DEF-spine"):]
+        else:
+            control = RIGIFY_CONTROLS.get(joint)
+            if control is None:
+                continue
+        wanted.append(control)
+        drives[control] = bone
+        if joint.endswith("_hand"):  # SMPL's hand joint bends all four fingers as one part
+            side = control[-2:]
+            drives.update({f: bone for f in (f"f_{k}.01{side}" for k in ("index", "ring", "pinky"))
+                           if f in names})
+    missing = [c for c in wanted if c not in names]
+    if missing:
+        raise ValueError(
+            "this Rigify rig lacks the controls that GNOCHI poses its DEF- bones through: "
+            f"{', '.join(missing)}. Generate the rig with Rigify (select the metarig, then Object "
+            "Data Properties > Rigify > Generate Rig) and pick the generated rig as the reaction"
+        )
+    twist = {d.format(s=s): t.format(s=s) for s in ("L", "R") for d, t in _RIGIFY_TWIST.items()}
+    twist.update({b: "tweak_spine" + b[len("DEF-spine"):] for j, b in mapping.items()
+                  if j in _RIGIFY_SPINE[1:] and b.startswith("DEF-spine.")})
+    twist = {d: t for d, t in twist.items() if d in drives.values() and t in names}
+    switches = tuple((b.format(s=s), "IK_FK", 1.0) for s in ("L", "R") for b in _RIGIFY_SWITCHES
+                     if b.format(s=s) in names)
+    swing_only = tuple(dict.fromkeys(d for d in drives.values() if d.startswith("DEF-f_")))
+    return ControlMap(drives=drives, root="torso", pivot="hips" if "hips" in names else "torso",
+                      twist=twist, swing_only=swing_only, rest=tuple(b for b in ("hips", "chest") if b in names),
+                      switches=tuple(dict.fromkeys(switches)))

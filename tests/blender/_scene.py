@@ -156,6 +156,22 @@ def build_rig(name: str, preset: str | None = "mixamo", *, prefix: str = "mixamo
     return obj
 
 
+def rigify_rig():
+    """A generated Rigify human, made by Rigify itself (Blender's bundled add-on): its human
+    metarig, then Generate Rig. Returns (generated rig, metarig); Object mode."""
+    bpy.ops.preferences.addon_enable(module="rigify")
+    if bpy.context.active_object is not None and bpy.context.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.object.armature_human_metarig_add()
+    meta = bpy.context.active_object
+    assert bpy.ops.pose.rigify_generate() == {"FINISHED"}
+    rig = meta.data.rigify_target_rig
+    if bpy.context.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.context.view_layer.update()
+    return rig, meta
+
+
 def pose_rig(obj, names_angles: dict, key_frames=()):
     """Set pose-bone rotations {bone: (axis (3,), angle)} (quaternion mode); key them at
     `key_frames` (each frame scales the angles by (1 + 0.05 * i))."""
