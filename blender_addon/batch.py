@@ -96,7 +96,7 @@ def run(args, bridge=None) -> dict:
     if not 0 <= args.candidate < args.samples:
         raise ValueError(f"--candidate {args.candidate} must be in [0, --samples {args.samples})")
     reaction = _reaction(bpy, bridge, scene, args.reaction, cond)
-    bridge.bone_map_of(reaction)  # an unmapped reaction fails before any work
+    bridge.check_reaction(reaction)  # an unmapped rig or a Rigify rig without controls fails before any work
     cp = bridge.copilot()
     fix, refine = not args.no_fix, args.refine
     frames = list(range(first, last + 1))
