@@ -15,6 +15,8 @@
 # the evaluation). Set GNOCHI_SKIP_BUILD=1 to train on a
 # dataset that is already built, GNOCHI_SKIP_EVAL=1 to stop after training, and
 # GNOCHI_PRESET=tiny (+ GNOCHI_EVAL_ARGS, e.g. "--id-poses 5 --ood-poses 5") for a smoke run.
+# GNOCHI_MINUTES_PRIOR / _CVAE / _CAPFIX give a stage a smaller budget than the preset's (a
+# resumed stage may later be given a larger one).
 # To ship the result: cp WEIGHTS_DIR/{prior,cvae,capfix}.npz gnochi_core/assets/weights/
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,10 +35,12 @@ fi
 train() {
     local stage=$1 name=$2
     shift 2
-    local resume=()
+    local resume=() budget=()
     [ -f "$W/$name.ckpt.pt" ] && resume=(--resume)
+    local var="GNOCHI_MINUTES_${stage^^}"
+    [ -n "${!var:-}" ] && budget=(--max-minutes "${!var}")
     "$GNOCHI" train "$stage" --data "$DATA" --out "$W" --preset "$PRESET" --threads 1 \
-        "${resume[@]}" "$@" > "$W/$name.log" 2>&1
+        "${resume[@]}" "${budget[@]}" "$@" > "$W/$name.log" 2>&1
     echo "trained $name: $(tail -n 1 "$W/$name.log")"
 }
 
