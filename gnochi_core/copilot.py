@@ -257,16 +257,13 @@ class Copilot:
 
         out_aa, out_t, infos = [], [], []
         for a, t in zip(aa_r, tr):
-            # staged: the rigid-part grids do the bulk of the work (about twice as fast a
-            # step), then the exact blend-zone walk finishes and certifies it (0-5 steps)
-            steps = 0
-            for sdf in (("rigid", self.part_sdf), self.part_sdf):
-                res = resolve_poses(self.body, pose_c.axis_angle, pose_c.transl, a, t,
-                                    fixed=("a",), sdf=sdf)
-                a, t, steps = res.aa_b, res.transl_b, steps + int(res.steps)
-            out_aa.append(a)
-            out_t.append(t)
-            infos.append({"refine_steps": steps})
+            # the exact blend-zone walk throughout: a rigid-grid first stage (2x faster steps)
+            # overshot and left 3 of 8 trained-model hugs 1.7 cm apart, out of contact
+            res = resolve_poses(self.body, pose_c.axis_angle, pose_c.transl, a, t,
+                                fixed=("a",), sdf=self.part_sdf)
+            out_aa.append(res.aa_b)
+            out_t.append(res.transl_b)
+            infos.append({"refine_steps": int(res.steps)})
         return np.stack(out_aa), np.stack(out_t), infos
 
 

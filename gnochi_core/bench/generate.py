@@ -3,9 +3,8 @@
 - ``generate_10``: 10 reactions with CapFix (decode + CapFix + world placement), against the
   torch forward of the same networks on the CPU (1 thread), same inputs.
 - ``interpolate_decode``: one slerp + decode (the Blender slider), against the torch decoder.
-- ``refine``: the exact refine (resolver on R alone, C fixed: numpy rigid-part grids, then the
-  fast SDF's exact blend-zone walk) per reaction, against the resolver on igl's exact signed
-  distance.
+- ``refine``: the exact refine (resolver on R alone, C fixed, the numpy fast SDF) per reaction,
+  against the resolver on igl's exact signed distance.
 - ``diagnostics``: the numpy contact estimate per reaction, against the exact voxel check.
 """
 
@@ -63,7 +62,7 @@ def run(repeat: int = 7) -> dict:
         for i in range(len(aa)):
             resolve_poses(cp.body, pose.axis_angle, pose.transl, aa[i], tr[i], fixed=("a",), sdf="exact")
 
-    # the Copilot's own refine (rigid-part grids, then the exact blend-zone walk)
+    # the Copilot's own refine (the fast SDF with its exact blend-zone walk)
     ours = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
     base = median_time(refine_exact, 1) / len(aa)
     out["refine"] = figure(ours * 1e3, "ms", "same resolver on igl exact SDF", base * 1e3, False)
