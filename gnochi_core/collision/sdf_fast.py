@@ -413,30 +413,32 @@ class PosedPartSDF:
         ok = ~np.isnan(v)
         if not self._blend_zones:  # rigid parts, union: the smallest signed value wins
             ok = np.flatnonzero(ok)
-            w = idx.take(ok)
             vv = v.take(ok)
-            b = np.flatnonzero(vv < val.take(w))
-            wb = w.take(b)
-            val[wb] = vv.take(b)
-            rank[wb] = np.abs(vv.take(b))
-            if grad:
-                gout[wb] = g.take(ok.take(b), axis=0) @ self._RT[j]
+            self._keep_better(j, idx.take(ok), vv, val, vv, g.take(ok, axis=0) if grad else None,
+                              rank, val, gout)  # fmt: skip
             return
         code = face_at(o, part, q)
         rig = np.flatnonzero(ok & (code < 0))
         if rig.size:
-            a = np.abs(v.take(rig))
+            vr = v.take(rig)
             w = idx.take(rig)
-            self._inside[w[v.take(rig) < -o.sign_tolerance]] = True
-            b = np.flatnonzero(a < rank.take(w))
-            wb = w.take(b)
-            rank[wb] = a.take(b)
-            val[wb] = v.take(rig.take(b))
-            if grad:
-                gout[wb] = g.take(rig.take(b), axis=0) @ self._RT[j]
+            self._inside[w[vr < -o.sign_tolerance]] = True
+            self._keep_better(j, w, np.abs(vr), rank, vr, g.take(rig, axis=0) if grad else None,
+                              rank, val, gout)  # fmt: skip
         bl = np.flatnonzero((code >= 0) | ~ok)
         if bl.size:
             pending.append((j, idx.take(bl), q.take(bl, axis=0), code.take(bl)))
+
+    def _keep_better(self, j, w, key, best, v, g, rank, val, gout):
+        """Where `key` beats `best` at points w: store the values v there (rank |v|) and the
+        local-frame gradients g of part j turned into the world (g None: no gradient)."""
+        b = np.flatnonzero(key < best.take(w))
+        wb = w.take(b)
+        vb = v.take(b)
+        val[wb] = vb
+        rank[wb] = np.abs(vb)
+        if g is not None:
+            gout[wb] = g.take(b, axis=0) @ self._RT[j]
 
     def _blend(self, face: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(n, 12) LBS transform at rest points x, interpolated over the rest faces `face`
