@@ -441,7 +441,7 @@ def _resolver_for(body, config: ResolverConfig, part_sdf=None) -> Resolver:
         if part_sdf is not None:
             from .resolver_sdf import FastSdf
 
-            backend = FastSdf(part_sdf, body.weights, blend=config.sdf != "rigid")
+            backend = FastSdf(part_sdf, body.weights)
         r = Resolver(body, config, backend=backend)
         r._part_sdf = part_sdf
         _CACHE[key] = r
@@ -453,16 +453,11 @@ def resolve_poses(body, axis_angle_a, transl_a, axis_angle_b, transl_b, *, fixed
     """Resolve two poses on `body` (arrays in, arrays out; see `Resolver.resolve`).
 
     overrides: ResolverConfig fields, e.g. ``sdf="exact"``, ``max_steps=10``. ``sdf`` may also
-    be a loaded `sdf_fast` PartSDF object, which is then used as the (numpy) back end, or
-    ``("rigid", part_sdf)`` for that object's rigid-part queries."""
+    be a loaded `sdf_fast` PartSDF object, which is then used as the (numpy) back end."""
     part_sdf = None
     if "sdf" in overrides and not isinstance(overrides["sdf"], str):
         part_sdf = overrides.pop("sdf")
         overrides["sdf"] = "fast"
-        if isinstance(part_sdf, tuple):
-            overrides["sdf"], part_sdf = part_sdf
-            if overrides["sdf"] not in ("fast", "rigid"):
-                raise ValueError(f"sdf=(kind, part_sdf): kind must be 'fast' or 'rigid', got {overrides['sdf']!r}")
     cfg = config or ResolverConfig()
     if overrides:
         cfg = replace(cfg, **overrides)
