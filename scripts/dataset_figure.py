@@ -99,4 +99,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    try:
+        raise SystemExit(main())
+    except (FileNotFoundError, ValueError) as e:  # a wrong --data or archetype: say so, no traceback
+        print(f"dataset_figure: error: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
