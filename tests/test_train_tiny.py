@@ -116,11 +116,11 @@ def test_cli_errors_are_clear(trained, tmp_path):
             assert main(argv) == 2
 
 
-def test_cvae_rec_reduction_keeps_the_latent_alive(tmp_path):
-    """With the paper's L_rec (the squared norm summed over vertices), λ_KL = 1e-3 leaves the
-    posterior informative; with the vertex mean the same weights squeeze it towards the prior
-    (the interim weights' KL fell to 1e-3 nats). Same data, seed and steps; only the
-    reduction differs."""
+def test_cvae_rec_reduction_sets_the_kl_balance(tmp_path):
+    """`rec_reduction` decides how much the latent may carry: the sum over vertices weighs L_rec
+    3V times the mean, so λ_KL = 1e-3 leaves a far more informative posterior (larger KL) than
+    with the vertex mean (the default; on the tiny toy data it squeezes the posterior towards
+    the prior). Same data, seed and steps; only the reduction differs."""
     import dataclasses
 
     from gnochi_core.models import config as C
@@ -134,3 +134,17 @@ def test_cvae_rec_reduction_keeps_the_latent_alive(tmp_path):
     assert kl["sum"] > 20.0 and kl["sum"] > 10 * kl["mean"], kl
     with pytest.raises(ValueError, match="rec_reduction"):
         train_cvae(data, tmp_path / "bad", dataclasses.replace(C.preset("cvae", "tiny"), rec_reduction="max"))
+
+
+def test_kl_weight_override_is_recorded_and_checked(trained, tmp_path):
+    from gnochi_core.models.weights_io import load_weights
+
+    common = ["--data", str(trained["data"]), "--out", str(tmp_path), "--preset", "tiny", "--max-steps", "5"]
+    gnochi("train", "cvae", *common, "--kl-weight", "0.25")
+    meta = load_weights(tmp_path / "cvae.npz", "cvae").meta["train_config"]
+    assert meta["kl_weight"] == 0.25 and meta["rec_reduction"] == "mean"
+    for bad in (["train", "cvae", *common, "--kl-weight", "-1"],
+                ["train", "prior", *common, "--kl-weight", "1"]):
+        buf = io.StringIO()
+        with redirect_stdout(buf):
+            assert main(bad) == 2

@@ -29,6 +29,8 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, help="override the preset's step budget")
     p.add_argument("--seed", type=int, help="override the preset's seed")
     p.add_argument("--threads", type=int, help="torch threads (default 2)")
+    p.add_argument("--kl-weight", type=float,
+                   help="cvae: override λ_KL (the default preset's value is docs/results.md's choice)")
     p.add_argument("--body", help="body spec (default: the data set's body)")
     p.add_argument("--cvae", type=Path, help="capfix: the cVAE to fix (default OUT/cvae.npz)")
     p.add_argument("--prior", type=Path, help="capfix: the pose prior (default OUT/prior.npz)")
@@ -49,6 +51,8 @@ def run(args) -> dict:
     for k, v in overrides.items():
         if k in ("max_minutes", "max_steps") and v <= 0:
             raise ValueError(f"--{k.replace('_', '-')} must be > 0")
+    if args.kl_weight is not None and args.stage != "cvae":
+        raise ValueError("--kl-weight is a cVAE option (gnochi train cvae)")
     if args.stage == "prior":
         if args.variant is not None:
             raise ValueError("the pose prior has no --variant")
@@ -62,6 +66,10 @@ def run(args) -> dict:
             variant = "b"
         from gnochi_core.models.train_cvae import train_cvae
 
+        if args.kl_weight is not None:
+            if args.kl_weight < 0:
+                raise ValueError("--kl-weight must be >= 0")
+            overrides["kl_weight"] = args.kl_weight
         cfg = preset("cvae", args.preset, variant=variant, **overrides)
         return train_cvae(args.data, args.out, cfg, args.resume, args.body)
     if args.variant not in (None, "d"):

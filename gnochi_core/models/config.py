@@ -100,10 +100,12 @@ class CVAETrainConfig:
     lr: float = 1e-4
     kl_weight: float = 1e-3  # λ_KL (KL summed over the 128 dims, mean over the batch)
     rec_weight: float = 7.5  # λ_rec
-    # how L_rec reduces the squared vertex errors: "sum" over every vertex and coordinate,
-    # the paper's ||f(θ) - f(θ̂)||²₂ that λ_KL = 1e-3 / λ_rec = 7.5 were set for; "mean"
-    # (the metric's vertex MSE, m²) weighs the KL term 3V times more (posterior collapse)
-    rec_reduction: str = "sum"
+    # how L_rec reduces the squared vertex errors: "mean" (the vertex MSE in m², the metric
+    # L_rec of Table 1) or "sum" over every vertex and coordinate (3V times the weight of the
+    # mean). docs/results.md ("Choosing the L_rec reduction") measured both on `default`: the
+    # sum leaves KL ~740 nats and z ~ N(0, I) decodes R deep inside C; the mean lands at the
+    # paper's L_rec magnitude with KL ~10 nats
+    rec_reduction: str = "mean"
     col_weight: float = 0.0  # λ_col for variant c (30, as CapFix)
     tolerance_quantile: float = 5.0  # D_T percentile of collision-free capsule distances
     rec_method: str = "auto"  # "moments" (exact, full mesh), "dense", or "auto"

@@ -4,7 +4,8 @@
 identity at the origin, R's root rotation is r_R and its pelvis sits at t_R
 (`gnochi_core.data.relative`). `PairPoser.rec_error` is the mean squared error over R's
 vertices and their three coordinates (m², the metric); the training loss scales it by
-`reduction_scale` to the paper's squared L2 norm (the sum) unless a config asks for the mean.
+`reduction_scale`: the cVAE keeps the mean (docs/results.md shows why), CapFix's L_joints
+and L_Δ are sums (squared L2 norms).
 It is computed one of two ways:
 
 - ``"moments"`` (exact, the full mesh, O(J²) per pair): without pose correctives a posed
@@ -218,7 +219,7 @@ class PairPoser(nn.Module):
 
 def reduction_scale(reduction: str, count: int, name: str) -> float:
     """Factor turning a mean of squared errors over `count` terms into the chosen reduction:
-    "sum" -> count (the paper's squared L2 norms), "mean" -> 1."""
+    "sum" -> count (a squared L2 norm), "mean" -> 1."""
     if reduction == "sum":
         return float(count)
     if reduction == "mean":
