@@ -5,5 +5,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh .venv-run ''
-# CapFix is off and the exact refine on while the shipped weights are interim (see README).
-.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --no-fix --refine --out out/demo --overwrite
+# CapFix (the shipped variant d) then the exact SDF refine: exact Inter <= 1 cm³, contact kept.
+.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --refine --out out/demo --overwrite

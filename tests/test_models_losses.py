@@ -129,3 +129,25 @@ def test_gradients_finite_at_degenerate_points():
     lv = torch.zeros(2, 128, requires_grad=True)
     kl = kl_divergence(mu, lv)
     np.testing.assert_allclose(kl.detach().numpy(), 0.0, atol=1e-12)
+
+
+def test_collision_loss_norms():
+    """l2 is ||min(D - D_T, 0)||: its pull on one overlapping pair has unit size however
+    shallow the overlap. squared is ||.||²: its pull is 2x the overlap, so shallow (contact-like)
+    overlaps cost little and deep ones keep a strong gradient."""
+    D_T = torch.zeros(24, 24, dtype=torch.float64)
+    for depth in (0.002, 0.05):
+        grads = {}
+        for norm in ("l2", "squared"):
+            D = torch.zeros(1, 24, 24, dtype=torch.float64)
+            D[0, 3, 5] = -depth
+            D.requires_grad_(True)
+            loss = collision_loss(D, D_T, norm)
+            want = depth if norm == "l2" else depth**2
+            assert float(loss.detach()) == pytest.approx(want, rel=1e-6, abs=2e-6)  # l2: safe_norm eps
+            loss.sum().backward()
+            grads[norm] = float(-D.grad[0, 3, 5])
+        assert grads["l2"] == pytest.approx(1.0, rel=1e-4)
+        assert grads["squared"] == pytest.approx(2 * depth, rel=1e-6)
+    with pytest.raises(ValueError, match="collision norm"):
+        collision_loss(torch.zeros(1, 24, 24), torch.zeros(24, 24), "l1")

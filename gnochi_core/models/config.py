@@ -131,6 +131,11 @@ class CapFixTrainConfig:
     # paper's L_Δ = ||Δθ||²₂ is a sum) or "mean" (m²)
     joints_reduction: str = "sum"
     delta_weight: float = 0.1  # λ_Δ (||Δθ||^2 summed over 138, mean over the batch)
+    # L_col's norm: "squared" (||min(D - D_T, 0)||², the default) or "l2" (the paper's
+    # ||.|| read literally). docs/results.md ("Choosing CapFix's L_col norm") measured both on
+    # `default`: l2 cut ID Inter 62% but raised L_rec 5.2x and left 36% in contact; squared
+    # cut it 49% with L_rec +45% and 67% in contact
+    col_norm: str = "squared"
     tolerance_quantile: float = 5.0  # D_T percentile (capsule_tolerance)
     max_steps: int = 2_000_000
     max_minutes: float = 14.0

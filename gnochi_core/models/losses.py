@@ -40,9 +40,16 @@ def safe_norm(x: torch.Tensor, dims, eps: float = 1e-12) -> torch.Tensor:
     return torch.sqrt((x * x).sum(dims) + eps) - eps**0.5
 
 
-def collision_loss(D: torch.Tensor, D_T: torch.Tensor) -> torch.Tensor:
-    """L_col = ||min(D - D_T, 0)|| per pair (Frobenius over the 24 x 24 capsule pairs): (B,)."""
-    return safe_norm(torch.clamp(D - D_T, max=0.0), (-2, -1))
+def collision_loss(D: torch.Tensor, D_T: torch.Tensor, norm: str = "l2") -> torch.Tensor:
+    """L_col = ||min(D - D_T, 0)|| per pair (Frobenius over the 24 x 24 capsule pairs): (B,).
+    norm "squared": ||.||², whose pull fades with the overlap (shallow overlaps, as in
+    contact, cost little; deep ones as much as ever)."""
+    x = torch.clamp(D - D_T, max=0.0)
+    if norm == "squared":
+        return (x * x).sum((-2, -1))
+    if norm != "l2":
+        raise ValueError(f"collision norm must be 'l2' or 'squared', got {norm!r}")
+    return safe_norm(x, (-2, -1))
 
 
 def _capsule_distance_fallback(seg_a, rad_a, seg_b, rad_b, eps: float = 1e-12):

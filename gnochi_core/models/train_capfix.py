@@ -67,7 +67,7 @@ def train_capfix(data: str | Path, out_dir: str | Path, cfg: CapFixTrainConfig, 
             _, j_ref = poser.pose_r(th, rot, tr)
         th_fix, delta = net(c, th, rot, tr)
         G_r, j_fix = poser.pose_r(th_fix, rot, tr)
-        col = collision_loss(poser.capsule_distance(G_c, G_r), net.D_T).mean()
+        col = collision_loss(poser.capsule_distance(G_c, G_r), net.D_T, cfg.col_norm).mean()
         jl = joints_loss(j_fix, j_ref).mean() * j_scale
         dl = (delta**2).sum((-2, -1)).mean()
         loss = cfg.col_weight * col + cfg.joints_weight * jl + cfg.delta_weight * dl
