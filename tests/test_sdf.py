@@ -156,6 +156,28 @@ def test_fast_agrees_with_exact_on_random_poses(part_sdf, open_body_data):
     assert r["naive"]["p95_mm"] > 5.0, r["naive"]
 
 
+def test_fast_sign_near_a_strongly_twisted_wrist(part_sdf, open_body_data):
+    """A reaction the shipped model made (right wrist twisted 2.6 rad): a walk on the folded
+    posed mesh ended in the wrong basin and signed a point 5.9 cm outside the body as 6.6 cm
+    inside. Deeper than `walk_depth`, a walk's inside answer now needs a part grid's too."""
+    import json
+
+    d = json.loads((Path(__file__).parent / "data" / "sdf_twisted_wrist.json").read_text())
+    out = Body(open_body_data).forward(np.array(d["axis_angle"]), np.array(d["transl"]))
+    posed = part_sdf.pose(out.transforms)
+    p = np.array(d["point"])[None]
+    exact = float(signed_distance_exact(p, out.vertices, open_body_data.faces)[0])
+    fast = float(posed.sdf(p)[0])
+    assert exact > 0.05 and fast > 0.0, (fast, exact)
+    assert abs(fast - exact) < 0.01, (fast, exact)
+    # and around it: no point the exact SDF puts outside is signed deep inside
+    rng = np.random.default_rng(0)
+    q = p + rng.normal(scale=0.03, size=(3000, 3))
+    e = np.asarray(signed_distance_exact(q, out.vertices, open_body_data.faces))
+    f = posed.sdf(q)
+    assert not np.any((e > 0.005) & (f < -0.02)), int(np.sum((e > 0.005) & (f < -0.02)))
+
+
 def test_fast_gradient_is_the_outward_normal(part_sdf, open_body_data):
     aa = random_plausible_poses(1, seed=3)[0]
     out = Body(open_body_data).forward(aa)

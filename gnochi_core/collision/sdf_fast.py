@@ -17,7 +17,10 @@ A query point p is tested against every part whose posed bounding sphere holds i
    surface point, so it bounds the truth from above, and is exact once the walk reaches the
    closest face. A walk that stops on a vertex tries that vertex's whole fan.
 3. The smallest distance wins. Walk answers are signed by the posed mesh's pseudonormals
-   (face, edge or angle-weighted vertex normal of the closest feature).
+   (face, edge or angle-weighted vertex normal of the closest feature). A walk alone may put
+   a point at most `walk_depth` (2 cm) inside; deeper, some part's grid must agree, since
+   on a folded mesh (a wrist twisted 2.6 rad) a walk can end in the wrong basin and sign a
+   point 6 cm outside as inside.
 
 Points that no part covers (farther than the bake margin, ~4 cm) get ``PartSDF.far`` (1 m)
 and a zero gradient. The grids are baked for the mean shape: other betas need a re-bake.
@@ -161,6 +164,10 @@ class PartSDF:
     fan_rounds = 2
     #: an answer this far inside (m) is trusted for the sign over a nearer outside one
     sign_tolerance = 2.5e-3
+    #: a walk alone may sign a point inside down to this depth (m); deeper, some part's grid
+    #: must put it inside too (a walk stuck in the wrong basin of a folded, strongly twisted
+    #: joint otherwise signs points cm outside the body as inside)
+    walk_depth = 0.02
 
     def __init__(self, arrays: dict, *, meta: dict | None = None, body_sha256: str = ""):
         self.meta = dict(meta or {})
@@ -325,6 +332,8 @@ class PosedPartSDF:
         val = np.full(n, o.far, dtype=np.float32)
         # some part's answer puts the point inside by more than the grids' error
         self._inside = np.zeros(n, dtype=bool)
+        # some part's grid value (rigid or blend zone) puts the point inside
+        self._grid_in = np.zeros(n, dtype=bool)
         gout = np.zeros((n, 3), dtype=np.float32) if grad else None
         pending = []
         # Pass 1: rigid answers, for every part whose posed bounding sphere holds the point
@@ -374,6 +383,10 @@ class PosedPartSDF:
                 allowed = None if mask is None else mask[cand]
                 state = self._fan_refine(p, tuple(a.take(cand, axis=0) for a in best), allowed)
                 bv, brank, bg = self._signed(p, state)
+                lone = np.flatnonzero((bv < -o.walk_depth) & ~self._grid_in.take(cand))
+                if lone.size:  # deep inside by a walk alone: the wrong basin's pseudonormal
+                    bv[lone] = -bv[lone]
+                    bg[lone] = -bg[lone]
                 self._inside[cand[bv < -o.sign_tolerance]] = True
                 won = np.flatnonzero(brank < rank.take(cand))
                 win = cand.take(won)
@@ -417,6 +430,7 @@ class PosedPartSDF:
             self._keep_better(j, idx.take(ok), vv, val, vv, g.take(ok, axis=0) if grad else None,
                               rank, val, gout)  # fmt: skip
             return
+        self._grid_in[idx[ok & (v < -o.sign_tolerance)]] = True
         code = face_at(o, part, q)
         rig = np.flatnonzero(ok & (code < 0))
         if rig.size:
