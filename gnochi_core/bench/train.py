@@ -41,9 +41,10 @@ def _capfix_step(bd, library_fk: bool):
     import torch
 
     from gnochi_core.body import kinematics_torch as KT
-    from gnochi_core.models.config import CapFixConfig, CVAEConfig, PriorConfig
-    from gnochi_core.models.losses import PairPoser, collision_loss, joints_loss
-    from gnochi_core.models.nets_torch import IDENTITY_6D, CapFixNet, CVAENet, VPoserPrior
+    from gnochi_core.models.config import CapFixConfig, CapFixTrainConfig, CVAEConfig, PriorConfig
+    from gnochi_core.models.losses import PairPoser
+    from gnochi_core.models.nets_torch import CapFixNet, CVAENet, VPoserPrior
+    from gnochi_core.models.train_capfix import make_capfix_step
 
     torch.manual_seed(0)
     prior, dec, net = VPoserPrior(PriorConfig()).eval(), CVAENet(CVAEConfig()).eval(), CapFixNet(CapFixConfig())
@@ -56,24 +57,8 @@ def _capfix_step(bd, library_fk: bool):
             j = j + shift[..., None, :]
             return torch.cat([torch.cat([G[..., :3, :3], j[..., None]], -1), G[..., 3:, :]], -2), j
         poser.fk = fk
-    B = 50
-    hands = torch.tensor(IDENTITY_6D).expand(B, 2, 6)
-
-    def step():
-        with torch.no_grad():
-            c = torch.cat([prior.decode_6d(torch.randn(B, 32)), hands], -2)
-            th, rot, tr = dec.decode(c, torch.randn(B, 128))
-            G_c, _ = poser.pose_c(c)
-            _, j_ref = poser.pose_r(th, rot, tr)
-        th_fix, delta = net(c, th, rot, tr)
-        G_r, j_fix = poser.pose_r(th_fix, rot, tr)
-        loss = (30 * collision_loss(poser.capsule_distance(G_c, G_r), net.D_T).mean()
-                + 0.5 * joints_loss(j_fix, j_ref).mean() + 0.1 * (delta**2).sum((-2, -1)).mean())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    return step
+    # the trainer's own step (default config: batch 50, the paper's weights)
+    return make_capfix_step(net, opt, poser, dec, prior, CapFixTrainConfig())
 
 
 def run(repeat: int) -> dict:

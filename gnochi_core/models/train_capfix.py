@@ -28,6 +28,36 @@ from .weights_io import load_weights
 log = logging.getLogger("gnochi.train")
 
 
+def make_capfix_step(net: CapFixNet, opt: torch.optim.Optimizer, poser: PairPoser, decoder, prior,
+                     cfg: CapFixTrainConfig):
+    """The CapFix optimiser step `step() -> logs`: a batch of prior-decoded conditioning poses
+    and z ~ N(0, I), the frozen decoder, CapFix, λ_col L_col + λ_joints L_joints + λ_Δ L_Δ,
+    backward, Adam. `train_capfix` runs it and `gnochi bench train` times it."""
+    j_scale = reduction_scale(cfg.joints_reduction, 3 * 24, "joints_reduction")
+    hands = torch.tensor(IDENTITY_6D).expand(cfg.batch, 2, 6)
+
+    def step():
+        with torch.no_grad():
+            body6 = prior.decode_6d(torch.randn(cfg.batch, prior.config.latent))
+            c = torch.cat([body6, hands], -2)  # joints 1..21 from the prior, hands at identity
+            z = torch.randn(cfg.batch, decoder.config.latent)
+            th, rot, tr = decoder.decode(c, z)
+            G_c, _ = poser.pose_c(c)
+            _, j_ref = poser.pose_r(th, rot, tr)
+        th_fix, delta = net(c, th, rot, tr)
+        G_r, j_fix = poser.pose_r(th_fix, rot, tr)
+        col = collision_loss(poser.capsule_distance(G_c, G_r), net.D_T, cfg.col_norm).mean()
+        jl = joints_loss(j_fix, j_ref).mean() * j_scale
+        dl = (delta**2).sum((-2, -1)).mean()
+        loss = cfg.col_weight * col + cfg.joints_weight * jl + cfg.delta_weight * dl
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        return {"loss": loss.item(), "col": col.item(), "joints_m2": jl.item(), "delta": dl.item()}
+
+    return step
+
+
 def train_capfix(data: str | Path, out_dir: str | Path, cfg: CapFixTrainConfig, resume: bool = False,
                  body: str | None = None, cvae_path: str | Path | None = None,
                  prior_path: str | Path | None = None) -> dict:
@@ -54,27 +84,10 @@ def train_capfix(data: str | Path, out_dir: str | Path, cfg: CapFixTrainConfig, 
     net = CapFixNet(cfg.model)
     net.D_T.copy_(torch.as_tensor(D_T_np, dtype=torch.float32))
     opt = torch.optim.Adam(net.net.parameters(), lr=cfg.lr)
-    j_scale = reduction_scale(cfg.joints_reduction, 3 * 24, "joints_reduction")
-    hands = torch.tensor(IDENTITY_6D).expand(cfg.batch, 2, 6)
+    capfix_step = make_capfix_step(net, opt, poser, decoder, prior, cfg)
 
     def step(i, progress):
-        with torch.no_grad():
-            body6 = prior.decode_6d(torch.randn(cfg.batch, prior.config.latent))
-            c = torch.cat([body6, hands], -2)  # joints 1..21 from the prior, hands at identity
-            z = torch.randn(cfg.batch, decoder.config.latent)
-            th, rot, tr = decoder.decode(c, z)
-            G_c, _ = poser.pose_c(c)
-            _, j_ref = poser.pose_r(th, rot, tr)
-        th_fix, delta = net(c, th, rot, tr)
-        G_r, j_fix = poser.pose_r(th_fix, rot, tr)
-        col = collision_loss(poser.capsule_distance(G_c, G_r), net.D_T, cfg.col_norm).mean()
-        jl = joints_loss(j_fix, j_ref).mean() * j_scale
-        dl = (delta**2).sum((-2, -1)).mean()
-        loss = cfg.col_weight * col + cfg.joints_weight * jl + cfg.delta_weight * dl
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        return {"loss": loss.item(), "col": col.item(), "joints_m2": jl.item(), "delta": dl.item()}
+        return capfix_step()
 
     loop = BudgetedLoop("capfix", cfg, {"net": net}, opt, out_dir / "capfix.ckpt.pt", resume)
     hist = loop.run(step)
