@@ -25,18 +25,13 @@ def run(data: str, part: int, parts: int, samples: int, out: Path) -> None:
     from gnochi_core.collision.metrics import check_pair
     from gnochi_core.copilot import Copilot
     from gnochi_core.data.posefile import Pose
-    from gnochi_core.models.evaluate import EvalConfig, conditioning_pose, select_id
-    from gnochi_core.models.features import pair_features
+    from gnochi_core.models.evaluate import EvalConfig, conditioning_pose, id_inputs
     from gnochi_core.models.train_data import load_split
 
     cfg = EvalConfig()
     cp = Copilot.default()
-    test = load_split(data, "test")
     p0 = cp.body.rest_joints()[0]
-    sel = select_id(test, cfg.id_poses, cfg.seed)
-    f = pair_features(test, p0).take(sel)
-    # the latents `evaluate` draws for the ID rows (its first draw from the same seed)
-    z = np.random.default_rng(cfg.seed).standard_normal((len(sel), cfg.samples, cp.latent))
+    sel, f, z, _ = id_inputs(load_split(data, "test"), p0, cp.latent, cfg)  # `gnochi eval`'s own
     rows, t0 = [], time.time()
     for i in range(part, len(sel), parts):
         aa_c, t_c = conditioning_pose(f.theta_c[i], p0)

@@ -155,6 +155,14 @@ def select_id(test_ds, n: int, seed: int) -> np.ndarray:
     return np.sort(order[:n])
 
 
+def id_inputs(test_ds, p0, latent: int, cfg: EvalConfig):
+    """The ID rows' inputs: (indices, their PairFeatures, latents (P, samples, latent), and the
+    generator, which `evaluate` goes on to draw the OOD latents from)."""
+    rng = np.random.default_rng(cfg.seed)
+    sel = select_id(test_ds, cfg.id_poses, cfg.seed)
+    return sel, pair_features(test_ds, p0).take(sel), rng.standard_normal((len(sel), cfg.samples, latent)), rng
+
+
 def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple[np.ndarray, str]:
     """(n, 24, 3) single-person OOD poses and a description.
 
@@ -264,11 +272,8 @@ def evaluate(variants: dict, test_ds, ood_aa: np.ndarray | None, body: Body, ene
     if not variants:
         raise ValueError("no variants to evaluate")
     latent = next(iter(variants.values())).latent
-    rng = np.random.default_rng(cfg.seed)
     p0 = body.rest_joints()[0]
-    sel = select_id(test_ds, cfg.id_poses, cfg.seed)
-    f_id = pair_features(test_ds, p0).take(sel)
-    z_id = rng.standard_normal((len(sel), cfg.samples, latent))
+    sel, f_id, z_id, rng = id_inputs(test_ds, p0, latent, cfg)
     out = {"id": {}, "ood": {}}
     if ood_aa is not None:
         th_ood = to_6d(_matrix(ood_aa[:, 1:]))
