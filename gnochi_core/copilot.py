@@ -8,8 +8,9 @@
     mid = cp.decode(pose_c, Copilot.interpolate(reactions[0].z, reactions[1].z, 0.5))
 
 Pipeline (paper §4.4, plus our exact refine): θ_C and z ~ N(0, I) go into the cVAE decoder,
-giving R relative to C's root; CapFix corrects capsule collisions; the optional exact refine
-runs the SDF penalty resolver on R alone (C held fixed); R is placed back into C's world frame.
+giving R relative to C's root; CapFix corrects capsule collisions; R is placed back into C's
+world frame; the optional exact refine runs the SDF penalty resolver on R alone (C held
+fixed), with rigid backstops that guarantee an exact Inter <= 1 cm³ (`refine.Refiner`).
 
 Determinism: z comes from ``numpy.random.default_rng(seed)`` (PCG64, the same stream on every
 machine), and the networks are plain float32 numpy, so one (pose_c, seed) gives one answer.
@@ -25,6 +26,7 @@ from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.data.posefile import Pose
 from gnochi_core.data.relative import place_root
+from gnochi_core.util import once
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +46,7 @@ class Reaction:
     def __init__(self, index: int, z: np.ndarray, pose: Pose, prior_energy, info: dict | None = None,
                  diag_fn=None):
         """prior_energy: a float, or a callable giving the batch's energies (n,) (called once
-        and cached by `_once`), of which this reaction's is entry `index`."""
+        and cached by `util.once`), of which this reaction's is entry `index`."""
         self.index, self.z, self.pose = index, z, pose
         self._energy, self.info = prior_energy, dict(info or {})
         self._diag, self._diag_fn = None, diag_fn
@@ -140,6 +142,7 @@ class Copilot:
         self._part_sdf = part_sdf
         self._rest_pelvis = body.rest_joints()[0]
         self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
+        self._skin_faces = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -192,9 +195,21 @@ class Copilot:
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (self.latent,):
             raise ValueError(f"z must have shape ({self.latent},), got {z.shape}")
-        if not np.isfinite(z).all():
+        return self.decode_many(pose_c, z[None], fix, refine)[0]
+
+    def decode_many(self, pose_c: Pose, Z, fix: bool = True, refine: bool = False) -> list[Reaction]:
+        """The reactions for latents Z (n, latent), in order (reaction i has index i).
+
+        The batch form of `decode`, for latents chosen elsewhere (an evaluation's fixed draws,
+        a row of slider stops): one network pass for all n, then the refine per reaction."""
+        Z = np.asarray(Z, dtype=np.float64)
+        if Z.ndim != 2 or Z.shape[1] != self.latent:
+            raise ValueError(f"Z must have shape (n, {self.latent}), got {Z.shape}; "
+                             "use decode for one latent")
+        _check_n(len(Z))
+        if not np.isfinite(Z).all():
             raise ValueError("z contains NaN or inf")
-        return self._react(_check_pose(pose_c), z[None], fix, refine)[0]
+        return self._react(_check_pose(pose_c), Z, fix, refine)
 
     def decode_poses(self, pose_c: Pose, z, fix: bool = True):
         """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3))."""
@@ -214,6 +229,20 @@ class Copilot:
                                           rot_c, pose_c.transl, self._rest_pelvis)
         return matrix_to_axis_angle(mats), transl_w
 
+    def refine(self, pose_c: Pose, pose_r: Pose, max_steps: int | None = None) -> tuple[Pose, dict]:
+        """Any pose of R (world) made valid against C held fixed: (refined R, info).
+
+        The exact refine of `generate(refine=True)`: the exact Inter of the result is <= 1 cm³
+        (REFINE_INTER_CM3) always, and R stays in contact when it was (see `_Refiner` for the
+        stages and the info keys: `refine.Refiner`). max_steps: the resolver's step limit per pass (None: its
+        default)."""
+        pose_c, pose_r = _check_pose(pose_c), _check_pose(pose_r, "pose_r")
+        if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer))
+                                      or max_steps < 0):
+            raise ValueError(f"max_steps must be a non-negative integer or None, got {max_steps!r}")
+        aa, t, info = self._refine(pose_c, pose_r.axis_angle[None], pose_r.transl[None], max_steps)
+        return Pose(aa[0], t[0], body=pose_r.body), info[0]
+
     def measure(self, pose_c: Pose, pose_r: Pose) -> dict:
         """Fast numpy estimates {min_distance_m, inter_cm3, iou, contact} for any pose of R."""
         d = dict(self._measure_against(_check_pose(pose_c))(_check_pose(pose_r)))
@@ -232,7 +261,7 @@ class Copilot:
         infos = [{} for _ in range(len(z))]
         if refine:
             aa_r, tr, infos = self._refine(pose_c, aa_r, tr)
-        energy = _once(lambda: self.prior_energy(aa_r))
+        energy = once(lambda: self.prior_energy(aa_r))
         measure = self._measure_against(pose_c)
         return [Reaction(index=i, z=z[i].copy(), pose=Pose(aa_r[i], tr[i], body=pose_c.body),
                          prior_energy=energy, info=infos[i], diag_fn=measure)
@@ -252,31 +281,22 @@ class Copilot:
 
         return measure
 
-    def _refine(self, pose_c: Pose, aa_r: np.ndarray, tr: np.ndarray):
-        from gnochi_core.collision.resolver import resolve_poses
+    def _refine(self, pose_c: Pose, aa_r: np.ndarray, tr: np.ndarray, max_steps: int | None = None):
+        from gnochi_core.refine import Refiner
 
-        out_aa, out_t, infos = [], [], []
-        for a, t in zip(aa_r, tr):
-            # the exact blend-zone walk throughout: a rigid-grid first stage (2x faster steps)
-            # overshot and left 3 of 8 trained-model hugs 1.7 cm apart, out of contact
-            res = resolve_poses(self.body, pose_c.axis_angle, pose_c.transl, a, t,
-                                fixed=("a",), sdf=self.part_sdf)
-            out_aa.append(res.aa_b)
-            out_t.append(res.transl_b)
-            infos.append({"refine_steps": int(res.steps)})
-        return np.stack(out_aa), np.stack(out_t), infos
+        ref = Refiner(self, pose_c, max_steps)
+        out = [ref.run(a, t) for a, t in zip(aa_r, tr)]
+        return np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), [o[2] for o in out]
 
+    @property
+    def skin_faces(self) -> np.ndarray:
+        """(F', 3) the body's main-skin faces: what the exact check measures (`metrics`)."""
+        if self._skin_faces is None:
+            faces = np.asarray(self.body.faces, dtype=np.int64)
+            from gnochi_core.refine import main_skin_faces
 
-def _once(fn):
-    """fn, called at most once: later calls return the first result."""
-    box = []
-
-    def call():
-        if not box:
-            box.append(fn())
-        return box[0]
-
-    return call
+            self._skin_faces = np.ascontiguousarray(faces[main_skin_faces(faces)])
+        return self._skin_faces
 
 
 def _check_n(n) -> None:
@@ -288,8 +308,8 @@ def _check_n(n) -> None:
         raise ValueError(f"at most {MAX_SAMPLES} samples per call, got {n}; call again with another seed")
 
 
-def _check_pose(pose_c) -> Pose:
-    if not isinstance(pose_c, Pose):
-        raise ValueError(f"pose_c must be a gnochi_core.data.posefile.Pose, got {type(pose_c).__name__}; "
+def _check_pose(pose, name: str = "pose_c") -> Pose:
+    if not isinstance(pose, Pose):
+        raise ValueError(f"{name} must be a gnochi_core.data.posefile.Pose, got {type(pose).__name__}; "
                          "read one with gnochi_core.data.posefile.read_pose")
-    return pose_c
+    return pose

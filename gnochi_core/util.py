@@ -1,4 +1,4 @@
-"""Small shared helpers: atomic writes, array checks."""
+"""Small shared helpers: atomic writes, array checks, call-once values."""
 
 from __future__ import annotations
 
@@ -67,3 +67,15 @@ def check_array(name: str, x, shape: tuple, *, finite: bool = True) -> np.ndarra
     if finite and not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: contains NaN or inf")
     return a
+
+
+def once(fn):
+    """fn, called at most once: later calls return the first result."""
+    box = []
+
+    def call():
+        if not box:
+            box.append(fn())
+        return box[0]
+
+    return call

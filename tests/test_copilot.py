@@ -1,4 +1,5 @@
-"""The Copilot (G6): determinism, interpolation, refine guarantees, CapFix effect, bad input."""
+"""The Copilot (G6): determinism, interpolation, refine guarantees, batch decode, CapFix effect,
+bad input."""
 
 from __future__ import annotations
 
@@ -72,6 +73,102 @@ def test_refine_guarantees_exact_inter_and_contact(cp):
         assert after["inter_cm3"] <= 1.0
         if before["contact"]:
             assert after["min_distance_m"] <= 0.01
+
+
+REFINE_CHECK = """
+import json, sys
+import numpy as np
+from gnochi_core.copilot import Copilot
+from gnochi_core.data.examples import resolve_pose
+from gnochi_core.data.posefile import Pose
+cp = Copilot.default()
+c = resolve_pose("hug_open")
+r, info = cp.refine(c, Pose(c.axis_angle, c.transl + [0.05, 0.0, 0.0]), max_steps=1)
+bad = [m for m in ("torch", "scipy", "igl", "trimesh") if m in sys.modules]
+assert not bad, bad
+print(json.dumps({"aa": r.axis_angle.tolist(), "t": r.transl.tolist(), **info}))
+"""
+
+
+def test_refine_backstop_clears_a_deep_start_with_a_tiny_step_limit(cp):
+    """R = C's own pose 5 cm to the side (thousands of cm³ inside C), one resolver step per
+    pass: the resolver cannot clear it, the rigid backstop must, in a numpy-only process, and
+    leave the bodies touching. Its recorded Inter is the exact check's, to the voxel."""
+    from gnochi_core.collision.metrics import check_pair
+
+    c = resolve_pose("hug_open")
+    assert check_pair(cp.body, c, Pose(c.axis_angle, c.transl + [0.05, 0.0, 0.0]))["inter_cm3"] > 1000
+    run = run_numpy_only(REFINE_CHECK)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["refine_stage"] in ("backstop", "backstop+resolver"), out["refine_stage"]
+    assert out["refine_steps"] <= 3 and 0 < out["refine_backstop_m"] < 1.0
+    after = check_pair(cp.body, c, Pose(np.array(out["aa"]), np.array(out["t"])))
+    assert after["inter_cm3"] <= 1.0
+    assert after["min_distance_m"] <= 0.01
+    assert after["inter_cm3"] == pytest.approx(out["refine_inter_cm3"], abs=1e-9)
+
+
+def test_refine_pull_in_ends_touching(cp):
+    """A valid R that the resolver left apart slides back along the pelvis line until it
+    touches C (the backstop's bisection, the other way)."""
+    from gnochi_core.collision.metrics import check_pair
+    from gnochi_core.refine import Refiner
+
+    c = resolve_pose("standing")
+    aa, t = c.axis_angle, c.transl + [0.6, 0.0, 0.1]
+    ref = Refiner(cp, c)
+    assert ref.inter(aa, t) == 0.0 and not ref.touching(aa, t, 0.0)
+    d = ref.direction(aa, t)
+    s = ref.pull_in(aa, t, d)
+    assert s is not None and 0.0 < s < 0.6
+    after = check_pair(cp.body, c, Pose(aa, t - s * d))
+    assert after["inter_cm3"] <= 1.0 and after["min_distance_m"] <= 0.01
+
+
+def test_refine_leaves_a_partner_out_of_reach_alone(cp):
+    """R that was not in contact is not dragged in: the resolver has nothing to do."""
+    c = resolve_pose("standing")
+    far = Pose(c.axis_angle, c.transl + [1.0, 0.0, 0.0])
+    r, info = cp.refine(c, far, max_steps=1)
+    assert info["refine_stage"] == "resolver" and info["refine_backstop_m"] == 0.0
+    assert info["refine_inter_cm3"] == 0.0
+    np.testing.assert_allclose(r.transl, far.transl, atol=1e-12)
+
+
+def test_main_skin_faces_is_the_exact_checks():
+    """The numpy component labelling picks the same main skin as igl (`metrics`)."""
+    pytest.importorskip("igl")
+    from gnochi_core.body.model import Body
+    from gnochi_core.body.registry import load_body_data
+    from gnochi_core.collision.metrics import PairChecker
+    from gnochi_core.refine import main_skin_faces
+
+    body = Body(load_body_data("open"))
+    faces = np.asarray(body.faces)
+    np.testing.assert_array_equal(faces[main_skin_faces(faces)], PairChecker(body).faces)
+    # two triangles sharing an edge, and one apart: the pair wins
+    assert main_skin_faces([[0, 1, 2], [2, 1, 3], [4, 5, 6]]).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="faces"):
+        main_skin_faces(np.zeros((0, 3)))
+
+
+def test_decode_many_matches_decode(cp):
+    pose = resolve_pose("handshake")
+    Z = cp.sample_latents(3, 5)
+    many = cp.decode_many(pose, Z)
+    assert [r.index for r in many] == [0, 1, 2]
+    for r, z in zip(many, Z):
+        one = cp.decode(pose, z)
+        np.testing.assert_array_equal(r.z, z)
+        np.testing.assert_allclose(r.pose.axis_angle, one.pose.axis_angle, atol=1e-4)
+        np.testing.assert_allclose(r.pose.transl, one.pose.transl, atol=1e-5)
+    with pytest.raises(ValueError, match="shape"):
+        cp.decode_many(pose, Z[0])
+    with pytest.raises(ValueError, match="at least 1"):
+        cp.decode_many(pose, Z[:0])
+    with pytest.raises(ValueError, match="NaN"):
+        cp.decode_many(pose, np.full_like(Z, np.nan))
 
 
 def test_fix_lowers_mean_inter(cp):
