@@ -161,6 +161,31 @@ _CROSS_MASK[:, _HANDS] = False
 _CROSS_MASK = torch.as_tensor(_CROSS_MASK)
 
 
+class _SampleLBS(torch.autograd.Function):
+    """Points and (unnormalized) normals of the samples from their blended transforms:
+    T (S, 3, 4, P), vh (S, 4) homogeneous rest points, n (S, 3) rest normals ->
+    x (S, 3, P) = T vh, n (S, 3, P) = T[:, :, :3] n.
+
+    The same numbers as ``(T * vh).sum(-1)`` in both directions (the four products add in
+    order, and each gradient entry is the same one or two products), without autograd's
+    full-size zero-padded slice gradient."""
+
+    @staticmethod
+    def forward(ctx, T, vh, n):
+        ctx.save_for_backward(vh, n)
+        return (T * vh[:, None, :, None]).sum(2), (T[:, :, :3] * n[:, None, :, None]).sum(2)
+
+    @staticmethod
+    def backward(ctx, gx, gn):
+        vh, n = ctx.saved_tensors
+        if gx is None:
+            gx = torch.zeros_like(gn)
+        g = gx[:, :, None, :] * vh[:, None, :, None]
+        if gn is not None:
+            g[:, :, :3] += gn[:, :, None, :] * n[:, None, :, None]
+        return g, None, None
+
+
 class _Posed:
     """Skinned samples, normals, joint frames and capsules of all 2B bodies."""
 
@@ -169,15 +194,25 @@ class _Posed:
         G, joints = KT.forward_kinematics(R, prob_t["rest"], PARENTS)
         A = KT.skinning_transforms(G, prob_t["rest"])
         self.R, self.G = R, G
-        # LBS of the few samples, as products and sums (batched 3x4 matmuls are slow on CPU)
+        # LBS of the few samples: blended transforms T (S, 3, 4, P), then products and sums
+        # over contiguous rows of P (batched 3x4 matmuls are slow on CPU)
         P, nj = A.shape[0], A.shape[1]
-        T = (prob_t["w"] @ A[:, :, :3, :].reshape(P, nj, 12).transpose(0, 1).reshape(nj, -1))
-        T = T.reshape(-1, P, 3, 4).transpose(0, 1)  # (P, S, 3, 4)
-        self.x = (T * prob_t["vh"][None, :, None, :]).sum(-1) + transl[:, None, :]
-        n = (T[..., :3] * prob_t["n"][None, :, None, :]).sum(-1)
+        T = (prob_t["w"] @ A[:, :, :3, :].permute(1, 2, 3, 0).reshape(nj, 12 * P))
+        x, n = _SampleLBS.apply(T.reshape(-1, 3, 4, P), prob_t["vh"], prob_t["n"])
+        self.x = x.permute(2, 0, 1).contiguous() + transl[:, None, :]
+        n = n.permute(2, 0, 1).contiguous()
         self.n = n / n.norm(dim=-1, keepdim=True).clamp(min=1e-9)
         self.caps = pose_capsules(prob_t["caps"], G)[0] + transl[:, None, None, :]
         self.joints = joints + transl[:, None, :]
+
+
+def _selector(idx) -> slice | torch.Tensor:
+    """An index array as a slice where it is a run of consecutive indices (a view, not a
+    copy; the same values), else as a long tensor."""
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.ndim == 1 and len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return torch.as_tensor(idx)
 
 
 def _to_torch(prob: Problem, dtype) -> dict:
@@ -192,7 +227,7 @@ def _to_torch(prob: Problem, dtype) -> dict:
         "rest": t(prob.rest_joints), "w": t(prob.sample_weights),
         "vh": t(np.concatenate([prob.sample_rest, np.ones((len(prob.sample_rest), 1))], 1)),
         "n": t(prob.sample_normals), "caps": t(prob.capsules),
-        "surface": t(prob.surface, torch.long), "buttocks": t(prob.buttocks, torch.long),
+        "surface": _selector(prob.surface), "buttocks": _selector(prob.buttocks),
         "arm": torch.as_tensor(np.isin(prob.sample_weights[prob.surface].argmax(1), _ARMS)),
         "soles": t(prob.soles, torch.long),
         "ca": t(prob.contacts_a, torch.long), "cb": t(prob.contacts_b, torch.long),
@@ -212,13 +247,21 @@ def _floor_lows(x: torch.Tensor, pt: dict) -> tuple[torch.Tensor, torch.Tensor]:
 def _nearest(xa: torch.Tensor, xb: torch.Tensor):
     """Nearest neighbours both ways between point sets xa (B, S, 3) and xb (B, S', 3):
     (index in xb (B, S), distance (B, S), index in xa (B, S'), distance (B, S')). One
-    squared-distance matrix, no square root over it."""
+    squared-distance matrix per sample, no square root over it (one sample at a time: the
+    matrices of a whole batch do not fit in cache)."""
     c = 0.5 * (xa.mean(1, keepdim=True) + xb.mean(1, keepdim=True))  # precision in float32
     a, b = xa - c, xb - c
     a2, b2 = (a * a).sum(-1), (b * b).sum(-1)
-    d2 = torch.baddbmm(b2[:, None, :], a, b.transpose(1, 2), alpha=-2.0)  # |b|^2 - 2 a.b
-    best_ab, idx_ab = d2.min(-1)
-    best_ba, idx_ba = (d2 + a2[:, :, None]).min(-2)
+    out = [[], [], [], []]
+    for i in range(a.shape[0]):
+        j = slice(i, i + 1)
+        d2 = torch.baddbmm(b2[j, None, :], a[j], b[j].transpose(1, 2), alpha=-2.0)[0]
+        best_ab, idx_ab = d2.min(-1)  # d2 = |b|^2 - 2 a.b
+        d2 += a2[i][:, None]
+        best_ba, idx_ba = d2.min(-2)
+        for o, v in zip(out, (idx_ab, best_ab, idx_ba, best_ba), strict=True):
+            o.append(v)
+    idx_ab, best_ab, idx_ba, best_ba = (torch.stack(o) for o in out)
     return (idx_ab, torch.sqrt((best_ab + a2).clamp(min=0.0)),
             idx_ba, torch.sqrt(best_ba.clamp(min=0.0)))
 
