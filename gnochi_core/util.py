@@ -79,3 +79,39 @@ def once(fn):
         return box[0]
 
     return call
+
+
+# ------------------------------------------------------------------ (N, 3) row helpers
+# numpy 1.26 reduces a short axis of an (N, 3) array 10-50x slower than it combines three
+# columns (measured: (26692, 3).min(1) 0.93 ms, the column form 0.03 ms), and the exact
+# checks and the resolver do such reductions on every call. Same values, bit for bit.
+def rows_min(a: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N,) the smallest of each row (``a.min(1)``)."""
+    return np.minimum(np.minimum(a[:, 0], a[:, 1]), a[:, 2])
+
+
+def rows_max(a: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N,) the largest of each row (``a.max(1)``)."""
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+
+
+def cols_min(a: np.ndarray) -> np.ndarray:
+    """(N, K) -> (K,) the smallest of each column (``a.min(0)``)."""
+    return np.array([a[:, k].min() for k in range(a.shape[1])])
+
+
+def cols_max(a: np.ndarray) -> np.ndarray:
+    """(N, K) -> (K,) the largest of each column (``a.max(0)``)."""
+    return np.array([a[:, k].max() for k in range(a.shape[1])])
+
+
+def in_box(p: np.ndarray, lo, hi) -> np.ndarray:
+    """(N, 3) -> (N,) bool: the points inside the closed box [lo, hi]."""
+    return ((p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0]) & (p[:, 1] >= lo[1]) & (p[:, 1] <= hi[1])
+            & (p[:, 2] >= lo[2]) & (p[:, 2] <= hi[2]))  # fmt: skip
+
+
+def row_norms(a: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (...) Euclidean norms (``np.linalg.norm(a, axis=-1)``, the same sums)."""
+    x, y, z = a[..., 0], a[..., 1], a[..., 2]
+    return np.sqrt(x * x + y * y + z * z)

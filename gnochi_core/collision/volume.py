@@ -26,9 +26,12 @@ Shapes: vertices (V, 3) metres, faces (F, 3) int, outward-oriented (the body ass
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
+from gnochi_core.util import cols_max, cols_min, in_box, row_norms, rows_max, rows_min
 
 __all__ = [
     "VOXEL", "Crossings", "mesh_volume", "column_crossings", "winding_numbers",
@@ -154,7 +157,7 @@ def column_crossings(vertices, faces, voxel: float = VOXEL, window=None) -> Cros
     v, f = _mesh(vertices, faces)
     h = _voxel(voxel)
     if window is None:
-        window = (v[:, [0, 2]].min(0), v[:, [0, 2]].max(0))
+        window = (cols_min(v[:, [0, 2]]), cols_max(v[:, [0, 2]]))
     i0, k0, ni, nk = _window(np.asarray(window[0], float), np.asarray(window[1], float), h)
     empty = Crossings(h, np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int8),
                       np.zeros(0, np.int64))  # fmt: skip
@@ -162,10 +165,10 @@ def column_crossings(vertices, faces, voxel: float = VOXEL, window=None) -> Cros
         return empty
     fx, fz = v[f, 0], v[f, 2]
     # 1. The columns each triangle's xz bounding box holds, clipped to the window.
-    ci0 = np.maximum(np.ceil(fx.min(1) / h - 0.5).astype(np.int64), i0)
-    ci1 = np.minimum(np.floor(fx.max(1) / h - 0.5).astype(np.int64), i0 + ni - 1)
-    ck0 = np.maximum(np.ceil(fz.min(1) / h - 0.5).astype(np.int64), k0)
-    ck1 = np.minimum(np.floor(fz.max(1) / h - 0.5).astype(np.int64), k0 + nk - 1)
+    ci0 = np.maximum(np.ceil(rows_min(fx) / h - 0.5).astype(np.int64), i0)
+    ci1 = np.minimum(np.floor(rows_max(fx) / h - 0.5).astype(np.int64), i0 + ni - 1)
+    ck0 = np.maximum(np.ceil(rows_min(fz) / h - 0.5).astype(np.int64), k0)
+    ck1 = np.minimum(np.floor(rows_max(fz) / h - 0.5).astype(np.int64), k0 + nk - 1)
     cni, cnk = ci1 - ci0 + 1, ck1 - ck0 + 1
     cnt = np.where((cni > 0) & (cnk > 0), cni * cnk, 0)
     keep = np.flatnonzero(cnt)
@@ -197,11 +200,20 @@ def winding_numbers(points, vertices, faces, cell: float = 0.01) -> np.ndarray:
         return out
     c = _voxel(cell)
     fx, fz = v[f, 0], v[f, 2]
+    # only triangles over the points' xz box can be crossed by their rays
+    fx0, fx1, fz0, fz1 = rows_min(fx), rows_max(fx), rows_min(fz), rows_max(fz)
+    near = ((fx1 >= p[:, 0].min()) & (fx0 <= p[:, 0].max())
+            & (fz1 >= p[:, 2].min()) & (fz0 <= p[:, 2].max()))  # fmt: skip
+    if not near.all():
+        f, fx, fz = f[near], fx[near], fz[near]
+        fx0, fx1, fz0, fz1 = fx0[near], fx1[near], fz0[near], fz1[near]
+        if len(f) == 0:
+            return out
     lo = np.minimum(fx.min(), p[:, 0].min()), np.minimum(fz.min(), p[:, 2].min())
-    bi0 = np.floor((fx.min(1) - lo[0]) / c).astype(np.int64)
-    bi1 = np.floor((fx.max(1) - lo[0]) / c).astype(np.int64)
-    bk0 = np.floor((fz.min(1) - lo[1]) / c).astype(np.int64)
-    bk1 = np.floor((fz.max(1) - lo[1]) / c).astype(np.int64)
+    bi0 = np.floor((fx0 - lo[0]) / c).astype(np.int64)
+    bi1 = np.floor((fx1 - lo[0]) / c).astype(np.int64)
+    bk0 = np.floor((fz0 - lo[1]) / c).astype(np.int64)
+    bk1 = np.floor((fz1 - lo[1]) / c).astype(np.int64)
     pi = np.floor((p[:, 0] - lo[0]) / c).astype(np.int64)
     pk = np.floor((p[:, 2] - lo[1]) / c).astype(np.int64)
     nk = int(max(bk1.max(), pk.max())) + 1
@@ -264,8 +276,8 @@ def _intervals(col, y, winds, h):
 
 
 def _overlap_window(va: np.ndarray, vb: np.ndarray):
-    lo = np.maximum(va.min(0), vb.min(0))
-    hi = np.minimum(va.max(0), vb.max(0))
+    lo = np.maximum(cols_min(va), cols_min(vb))
+    hi = np.minimum(cols_max(va), cols_max(vb))
     return lo, hi
 
 
@@ -375,15 +387,8 @@ def _unsigned_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.n
     return np.sqrt(np.maximum(np.asarray(d2, dtype=np.float64), 0.0))
 
 
-def _longest_edge_at(v: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(V,) the longest edge at each vertex: every point of its faces lies this close to it."""
-    e = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=-1)  # (F, 3) edge i -> i+1
-    r = np.zeros(len(v))
-    np.maximum.at(r, f.reshape(-1), np.maximum(e, e[:, [2, 0, 1]]).reshape(-1))
-    return r
-
-
-def min_vertex_surface_distance(points, v, f, bound: float = 0.05) -> float:
+def min_vertex_surface_distance(points, v, f, bound: float = 0.05, *, tree=None,
+                                nearest=None, radius: float | None = None) -> float:
     """min over `points` of the exact unsigned distance to the surface (v, f) (m).
 
     The same value as ``_unsigned_distance(points, v, f).min()``, found on a small part of
@@ -391,21 +396,166 @@ def min_vertex_surface_distance(points, v, f, bound: float = 0.05) -> float:
     vertex is farther than U + r (r: the longest edge at any vertex) is farther than U from
     every face, so it cannot be the minimiser; and the minimiser's closest point lies on a
     face with a vertex within U + r of it. The AABB tree is built over those faces only.
-    bound: nearest-vertex searches stop there first (the answer does not depend on it)."""
+    bound: nearest-vertex searches stop there first (the answer does not depend on it).
+    tree, nearest, radius: a caller's cKDTree over the used vertices of (v, f), the points'
+    distances to its nearest vertex (exact up to `bound`, inf beyond) and r, when it has them."""
     from scipy.spatial import cKDTree
 
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if len(p) == 0 or len(f) == 0:
         return float("inf")
-    tree = cKDTree(v[np.unique(f)])
-    dvv, _ = tree.query(p, k=1, distance_upper_bound=bound)  # far points cost little
+    tree = cKDTree(v[np.unique(f)]) if tree is None else tree
+    dvv = nearest
+    if dvv is None:
+        dvv, _ = tree.query(p, k=1, distance_upper_bound=bound)  # far points cost little
     if not np.isfinite(dvv).any():
         dvv, _ = tree.query(p, k=1)
-    reach = float(dvv.min()) + float(_longest_edge_at(v, f).max())
+        bound = np.inf
+    r = float(longest_edge_at(v, f).max()) if radius is None else float(radius)
+    reach = float(dvv.min()) + r
+    if reach > bound:  # a point beyond the first search may still be a candidate
+        dvv, _ = tree.query(p, k=1, distance_upper_bound=np.nextafter(reach, np.inf))
     cand = p[dvv <= reach]
-    dvc, _ = cKDTree(cand).query(v, k=1, distance_upper_bound=reach)
-    sub = f[np.isfinite(dvc)[f].any(1)]
+    # the mesh vertices within reach of a candidate (those outside its box grown by reach
+    # cannot be), and the faces around them
+    lo, hi = cols_min(cand) - reach, cols_max(cand) + reach
+    boxed = np.flatnonzero(in_box(v, lo, hi))
+    dvc, _ = cKDTree(cand).query(v[boxed], k=1, distance_upper_bound=reach)
+    near = np.zeros(len(v), bool)
+    near[boxed[np.isfinite(dvc)]] = True
+    sub = f[near[f].any(1)]
     return float(_unsigned_distance(cand, v, sub).min())
+
+
+_GRAPHS: dict = {}
+
+
+@dataclass(frozen=True)
+class _Graph:
+    """A face array's topology: its used vertices, unique edges and faces as indices into
+    them, and each used vertex's edges (``inc[start[i]:start[i + 1]]``)."""
+
+    used: np.ndarray
+    edges: np.ndarray
+    faces: np.ndarray
+    inc: np.ndarray
+    start: np.ndarray
+
+
+def _mesh_graph(f: np.ndarray) -> _Graph:
+    """`_Graph` of a face array, cached by its content (the body's topology is the same on
+    every call)."""
+    key = (f.shape, zlib.crc32(f.tobytes()))
+    if key not in _GRAPHS:
+        used, inv = np.unique(f, return_inverse=True)
+        g = inv.reshape(f.shape).astype(np.int64)
+        e = np.sort(np.concatenate([g[:, [0, 1]], g[:, [1, 2]], g[:, [2, 0]]]), axis=1)
+        code = np.unique(e[:, 0] * len(used) + e[:, 1])
+        ep = np.stack([code // len(used), code % len(used)], axis=1)
+        ends = np.concatenate([ep[:, 0], ep[:, 1]])
+        order = np.argsort(ends, kind="stable")
+        inc = np.concatenate([np.arange(len(ep))] * 2)[order]
+        start = np.searchsorted(ends[order], np.arange(len(used)))
+        if len(_GRAPHS) > 8:
+            _GRAPHS.clear()
+        _GRAPHS[key] = _Graph(used, ep, g, inc, start)
+    return _GRAPHS[key]
+
+
+def longest_edge_at(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(V,) the longest edge at each vertex (0 where no face uses it): every point of its
+    faces lies this close to it."""
+    gr = _mesh_graph(np.ascontiguousarray(f, dtype=np.int64))
+    p = v[gr.used]
+    elen = row_norms(p[gr.edges[:, 0]] - p[gr.edges[:, 1]])
+    r = np.zeros(len(v))
+    r[gr.used] = np.maximum.reduceat(elen[gr.inc], gr.start)  # every used vertex has edges
+    return r
+
+
+@dataclass
+class _Side:
+    """One mesh of a pair, against the other: its used vertices p, the exact inside mask of
+    p in the other mesh, the nearest other-vertex distances d (exact up to `bound`, inf
+    beyond) and the lower bound `clear` on the distance of p to the other surface."""
+
+    v: np.ndarray
+    f: np.ndarray
+    p: np.ndarray
+    g: np.ndarray  # faces as triples into p
+    tree: object  # cKDTree over p
+    r: float  # the longest edge
+    inside: np.ndarray | None = None
+    d: np.ndarray | None = None
+    bound: float = 0.0
+    clear: np.ndarray | None = None
+
+
+def _pair_sides(va, fa, vb, fb, margin: float) -> tuple[_Side, _Side]:
+    """Both sides of a pair with their inside masks and distances (`_inside_other`)."""
+    from scipy.spatial import cKDTree
+
+    sides = []
+    for v, f in ((va, fa), (vb, fb)):
+        gr = _mesh_graph(f)
+        p, ep, g = v[gr.used], gr.edges, gr.faces
+        elen = row_norms(p[ep[:, 0]] - p[ep[:, 1]])
+        sides.append((_Side(v, f, p, g, cKDTree(p), float(elen.max())), ep, elen))
+    for (s, ep, elen), (o, _, _) in ((sides[0], sides[1]), (sides[1], sides[0])):
+        s.inside, s.d, s.bound, s.clear = _inside_other(s.p, ep, elen, o, margin)
+    return sides[0][0], sides[1][0]
+
+
+def _inside_other(p, ep, elen, o: _Side, margin: float):
+    """(mask of the points p inside the other mesh o, their nearest-vertex distances to it
+    (exact up to the returned bound, inf beyond), that bound, the lower bounds ``d - r_o`` on
+    their distance to its surface).
+
+    p: the used vertices of a mesh whose edges (index pairs into p) are `ep`, of lengths
+    `elen`. A winding number is computed only for a point near the other surface, and for
+    one point of each connected piece of the rest: the other surface is at least ``d - r_o``
+    from a point whose nearest other vertex is d away (every point of a face is within r_o,
+    its longest edge, of its vertices), so an edge shorter than that from one of its ends
+    cannot cross it, and both ends are inside or both outside. Exact: the same mask as
+    winding numbers of every point."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(p)
+    # d is exact up to `bound`, inf beyond: far enough for the edge test, and for the
+    # candidates of `min_vertex_surface_distance` (within the nearest vertex + o.r) in contact
+    bound = max(o.r + float(elen.max()), margin)
+    lo, hi = cols_min(o.v) - bound, cols_max(o.v) + bound
+    boxed = in_box(p, lo, hi)  # the others are farther than bound, and cannot be inside
+    d = np.full(n, np.inf)
+    if boxed.any():
+        d[boxed], _ = o.tree.query(p[boxed], k=1, distance_upper_bound=bound)
+    clear = d - o.r
+    safe = (clear[ep[:, 0]] > elen) | (clear[ep[:, 1]] > elen)
+    e = ep[safe]
+    ncomp, label = connected_components(
+        coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)), directed=False)
+    # one representative per piece; a piece with a point outside the box is outside
+    first = np.zeros(ncomp, np.int64)
+    first[label] = np.arange(n)  # some point of each piece
+    out_piece = np.zeros(ncomp, bool)
+    out_piece[label[~boxed]] = True
+    test = first[~out_piece]
+    inside_piece = np.zeros(ncomp, bool)
+    if len(test):
+        inside_piece[label[test]] = winding_numbers(p[test], o.v, o.f) > 0
+    return inside_piece[label], d, bound, clear
+
+
+def _sides_distance(a: _Side, b: _Side, margin: float) -> float:
+    """`min_surface_distance` from the two sides."""
+    ways = ((a, b), (b, a))
+    if a.inside.any() or b.inside.any():
+        return -max(float(_unsigned_distance(s.p[s.inside], o.v, o.f).max()) for s, o in ways
+                    if s.inside.any())  # fmt: skip
+    return min(min_vertex_surface_distance(s.p, o.v, o.f, s.bound, tree=o.tree, radius=o.r,
+                                           nearest=np.where(s.d <= s.bound, s.d, np.inf))
+               for s, o in ways)  # fmt: skip
 
 
 def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
@@ -415,22 +565,13 @@ def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
 
     Apart, it is the vertex-to-surface distance both ways: an upper bound on the true surface
     distance that misses only edge-edge closest pairs (sub-millimetre on the 1 cm body mesh).
-    Inside tests are exact winding numbers (`winding_numbers`) of the vertices within
-    `margin` of the other mesh's bounding box (the others cannot be inside it); distances are
-    libigl's AABB-tree point-to-triangle distances, over the faces that can hold the closest
-    point (`min_vertex_surface_distance`)."""
+    Inside tests are exact winding numbers (`winding_numbers`), computed only where the
+    answer can change (`_inside_other`); distances are libigl's AABB-tree point-to-triangle
+    distances, over the faces that can hold the closest point (`min_vertex_surface_distance`).
+    The same value as `min_surface_distance_reference`."""
     va, fa = _mesh(va, fa)
     vb, fb = _mesh(vb, fb)
-    ways = []
-    for p, v, f in ((va, vb, fb), (vb, va, fa)):
-        lo, hi = v.min(0) - margin, v.max(0) + margin
-        q = p[np.all((p >= lo) & (p <= hi), axis=1)]
-        inside = winding_numbers(q, v, f) > 0 if len(q) else np.zeros(0, bool)
-        ways.append((p, v, f, q, inside))
-    if any(w[4].any() for w in ways):
-        return -max(float(_unsigned_distance(q[ins], v, f).max()) for _, v, f, q, ins in ways
-                    if ins.any())  # fmt: skip
-    return min(min_vertex_surface_distance(p, v, f, margin) for p, v, f, _, _ in ways)
+    return _sides_distance(*_pair_sides(va, fa, vb, fb, margin), margin)
 
 
 def min_surface_distance_reference(va, fa, vb, fb) -> float:

@@ -52,6 +52,7 @@ import numpy as np
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.body.skeleton import JOINT_NAMES, NUM_JOINTS
 from gnochi_core.data.posefile import Pose
+from gnochi_core.util import cols_max, cols_min, in_box
 
 __all__ = [
     "NOISE_FORMAT", "NOISE_TABLE_PATH", "NoiseTable", "load_noise_table", "sample_noise",
@@ -228,29 +229,22 @@ def check_contact(body, a: Pose, b: Pose, screened: dict | None = None) -> dict:
 check_contact.reuses_screen = True  # augment_item passes it the screen of the same poses
 
 
-def _vertex_radius(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V,) the longest edge at each vertex: every point of a face is this close to its vertices."""
-    e = np.linalg.norm(v[faces[:, [1, 2, 0]]] - v[faces], axis=-1)  # (F, 3) edge i -> i+1
-    r = np.zeros(len(v))
-    # vertex i of a face has edges i (to i+1) and i-1 (from i-1)
-    np.maximum.at(r, faces.reshape(-1), np.maximum(e, e[:, [2, 0, 1]]).reshape(-1))
-    return r
-
-
 def surface_gap_lower_bound(va, vb, faces, within: float, used=None) -> float:
     """A lower bound on the surface-to-surface distance of two meshes, exact enough to decide
     whether it exceeds `within` (m): 0 when some vertex pair is within `within`; else the
-    smallest ``|u - w| - r_u - r_w`` over vertex pairs (r = `_vertex_radius`), capped just
+    smallest ``|u - w| - r_u - r_w`` over vertex pairs (r = `volume.longest_edge_at`), capped just
     above `within` (all that is needed, and all that the pairs beyond reach prove).
     used: the vertex indices that `faces` uses (None: all of them)."""
     from scipy.spatial import cKDTree
 
+    from gnochi_core.collision.volume import longest_edge_at
+
     used = np.arange(len(va)) if used is None else np.asarray(used)
-    ra, rb = _vertex_radius(va, faces), _vertex_radius(vb, faces)
+    ra, rb = longest_edge_at(va, faces), longest_edge_at(vb, faces)
     reach = within + ra.max() + rb.max()
     pa, pb = va[used], vb[used]
-    ia = used[np.all((pa >= pb.min(0) - reach) & (pa <= pb.max(0) + reach), axis=1)]
-    ib = used[np.all((pb >= pa.min(0) - reach) & (pb <= pa.max(0) + reach), axis=1)]
+    ia = used[in_box(pa, cols_min(pb) - reach, cols_max(pb) + reach)]
+    ib = used[in_box(pb, cols_min(pa) - reach, cols_max(pa) + reach)]
     beyond = float(np.nextafter(within, np.inf))  # what a pair farther than `reach` proves
     if len(ia) == 0 or len(ib) == 0:
         return beyond
