@@ -83,3 +83,19 @@ def open_body_data() -> BodyData:
     if not OPEN_BODY.is_file():
         pytest.skip(f"{OPEN_BODY} is not baked yet")
     return BodyData.from_npz(OPEN_BODY)
+
+
+@pytest.fixture(scope="session")
+def open_body(open_body_data):
+    """The open body (`Body`), shared by the resolver's tests."""
+    from gnochi_core.body.model import Body
+
+    return Body(open_body_data)
+
+
+@pytest.fixture(scope="session")
+def open_body_model(open_body):
+    """The resolver's `BodyModel` of the open body."""
+    from gnochi_core.collision.resolver_body import BodyModel
+
+    return BodyModel(open_body)

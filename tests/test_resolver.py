@@ -25,17 +25,13 @@ N_PAIRS = 24
 
 
 @pytest.fixture(scope="module")
-def body(open_body_data):
-    from gnochi_core.body.model import Body
-
-    return Body(open_body_data)
+def body(open_body):
+    return open_body
 
 
 @pytest.fixture(scope="module")
-def model(body):
-    from gnochi_core.collision.resolver_body import BodyModel
-
-    return BodyModel(body)
+def model(open_body_model):
+    return open_body_model
 
 
 def _random_pose(seed, sigma=0.4):

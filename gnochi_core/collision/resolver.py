@@ -146,10 +146,10 @@ class Resolver:
             jobs = [j for j in jobs if len(j[1])]
             if not jobs:
                 continue
-            points = np.concatenate([posed[s].vertices[idx] for s, idx, _ in jobs])
+            points = np.concatenate([posed[s].vertices.take(idx, axis=0) for s, idx, _ in jobs])
             parts = None
             if any(s == o for s, _, _ in jobs):
-                parts = np.concatenate([m.self_pairs[m.home[idx]] if s == o
+                parts = np.concatenate([m.self_pairs.take(m.home.take(idx), axis=0) if s == o
                                         else np.ones((len(idx), NUM_JOINTS), dtype=bool)
                                         for s, idx, _ in jobs])  # fmt: skip
             d_all, n_all, w_all = self.backend.query(posed[o], points, parts=parts)
@@ -172,11 +172,12 @@ class Resolver:
                 act = d < watch
                 if not act.any():
                     continue
-                ia, d, nrm, scale = idx[act], d[act], nrm[act], scale[act]
+                act = np.flatnonzero(act)  # row gathers by take: 3-7x faster than [mask]
+                ia, d, nrm, scale = idx.take(act), d.take(act), nrm.take(act, axis=0), scale.take(act)
                 xs = posed[s].vertices
-                wy = self._closest_weights(posed[o], xs[ia] - d[:, None] * nrm,
-                                           None if wy is None else wy[act],
-                                           None if allowed is None else allowed[act])  # fmt: skip
+                wy = self._closest_weights(posed[o], xs.take(ia, axis=0) - d[:, None] * nrm,
+                                           None if wy is None else wy.take(act, axis=0),
+                                           None if allowed is None else allowed.take(act, axis=0))  # fmt: skip
                 push = self._push_normals(xs, ia, nrm)
                 self._add_rows(rows, res, posed, col, s, o, ia, d, nrm, push, wy, scale)
         if not rows:
@@ -249,13 +250,13 @@ class Resolver:
         out = np.zeros((len(idx), ncol))
         if s in col:
             ps = posed[s]
-            xj = joint_points(ps.cache["A"], m.rest_vertices[idx])
-            arms = vertex_arms(xj, m.weights[idx], ps.G[:, :3, 3], m.sub)
+            xj = joint_points(ps.cache["A"], m.rest_vertices.take(idx, axis=0))
+            arms = vertex_arms(xj, m.weights.take(idx, axis=0), ps.G[:, :3, 3], m.sub)
             c = col[s] * DOF
             out[:, c:c + DOF] += normal_rows(arms, push)
         if o in col:
             po = posed[o]
-            y = posed[s].vertices[idx] - d[:, None] * nrm  # the closest point on o
+            y = posed[s].vertices.take(idx, axis=0) - d[:, None] * nrm  # the closest point on o
             arms = point_arms(y, wy, po.G[:, :3, 3], m.sub)
             c = col[o] * DOF
             out[:, c:c + DOF] -= normal_rows(arms, push)
@@ -362,18 +363,18 @@ class Resolver:
             Hm[i * DOF:(i + 1) * DOF, i * DOF:(i + 1) * DOF] = M / cfg.time_step**2
         inertia = np.zeros(n) if acc is None else Hm @ acc
         active = res < 0
-        Ga = rows[active]
+        Ga = rows.compress(active, axis=0)
         H = Hm + cfg.stiffness * (Ga.T @ Ga)
-        g = inertia + cfg.stiffness * (Ga.T @ res[active])
+        g = inertia + cfg.stiffness * (Ga.T @ res.compress(active))
         dq = np.zeros(n)
         for it in range(1 + cfg.active_set_iters):
             dq, _ = conjugate_gradient(H, -g, tol=cfg.cg_tol, x0=dq, block=DOF)
             grow = ~active & (res + rows @ dq < 0)
             if not grow.any() or it == cfg.active_set_iters:
                 break
-            Gg = rows[grow]  # hold these on the surface too: add their rows and solve again
+            Gg = rows.compress(grow, axis=0)  # hold these on the surface too: add their rows, solve again
             H += cfg.stiffness * (Gg.T @ Gg)
-            g += cfg.stiffness * (Gg.T @ res[grow])
+            g += cfg.stiffness * (Gg.T @ res.compress(grow))
             active |= grow
         return _cap_step(dq, nb, cfg.max_rotation, cfg.max_translation)
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .resolver_rowops import put_rows, sum3
+
 __all__ = ["DistanceBounds"]
 
 
@@ -29,9 +31,9 @@ class DistanceBounds:
     def motion(self, b: int, posed) -> float:
         """Running sum of body b's largest vertex move (own root frame); call once per body
         and iteration, in order."""
-        local = _root_local(posed.vertices, posed.G)
+        local = _local(posed, posed)
         prev = self._motion.get(b)
-        total = 0.0 if prev is None else prev[1] + float(np.sqrt(((local - prev[0]) ** 2).sum(1).max()))
+        total = 0.0 if prev is None else prev[1] + float(np.sqrt(_sq_dist(local, prev[0]).max()))
         self._motion[b] = (local, total)
         return total
 
@@ -56,9 +58,10 @@ class DistanceBounds:
         if st is None or len(candidates) == 0:
             return candidates
         lb, pos, moved = st
-        xs = _root_local(ps.vertices[candidates], po.G)
+        xs = _local(ps, po).take(candidates, axis=0)
         total = self._motion[o][1]
-        bound = lb[candidates] - np.sqrt(((xs - pos[candidates]) ** 2).sum(1)) - (total - moved[candidates])
+        bound = (lb.take(candidates) - np.sqrt(_sq_dist(xs, pos.take(candidates, axis=0)))
+                 - (total - moved.take(candidates)))  # fmt: skip
         return candidates[bound < threshold]
 
     def bound(self, key, idx):
@@ -75,10 +78,35 @@ class DistanceBounds:
             st = [np.full(nv, -np.inf), np.zeros((nv, 3)), np.zeros(nv)]
             self._state[key] = st
         st[0][idx] = np.minimum(d, self._FAR) - self._SLACK
-        st[1][idx] = _root_local(ps.vertices[idx], po.G)
+        put_rows(st[1], idx, _local(ps, po).take(idx, axis=0))
         st[2][idx] = self._motion[o][1]
+
+
+def _sq_dist(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Squared distances (n,) between rows of x and y (n, 3) (`sum3`: no short-row reduce)."""
+    diff = x - y
+    np.square(diff, out=diff)
+    return sum3(diff)
+
+
+def _local(ps, po) -> np.ndarray:
+    """All vertices (V, 3) of posed body ps in the root frame of posed body po, computed once
+    per pair of poses: the bounds of one iteration gather their rows from it instead of
+    transforming each subset again. Kept in ps.cache, one slot for ps's own frame and one
+    for the other body's latest pose (a fixed body is posed once and meets many)."""
+    slots = ps.cache.setdefault("root_local", {})
+    own = po is ps
+    hit = slots.get(own)
+    if hit is None or hit[0] is not po:
+        hit = (po, _root_local(ps.vertices, po.G))
+        slots[own] = hit
+    return hit[1]
 
 
 def _root_local(x: np.ndarray, G: np.ndarray) -> np.ndarray:
     """World points (n, 3) in the frame of a body's root joint (G[0])."""
-    return (x - G[0, :3, 3]) @ G[0, :3, :3]
+    t = G[0, :3, 3]
+    rel = np.empty_like(x)
+    for k in range(3):  # x - t, a column at a time (a (n, 3) - (3,) broadcast is 3x slower)
+        np.subtract(x[:, k], t[k], out=rel[:, k])
+    return rel @ G[0, :3, :3]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["conjugate_gradient", "conjugate_gradient_reference", "block_jacobi"]
@@ -47,10 +49,10 @@ def conjugate_gradient(
             return inv_d * r
     x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=b.dtype)
     r = b - A @ x if x0 is not None else b.copy()
-    bnorm = float(np.linalg.norm(b))
+    bnorm = _norm(b)
     if bnorm == 0.0:
         return np.zeros_like(b), 0
-    if float(np.linalg.norm(r)) <= tol * bnorm:
+    if _norm(r) <= tol * bnorm:
         return x, 0
     z = precond(r)
     p = z.copy()
@@ -64,13 +66,19 @@ def conjugate_gradient(
         alpha = rz / pap
         x += alpha * p
         r -= alpha * ap
-        if float(np.linalg.norm(r)) <= tol * bnorm:
+        if _norm(r) <= tol * bnorm:
             break
         z = precond(r)
         rz_new = float(r @ z)
         p = z + (rz_new / rz) * p
         rz = rz_new
     return x, it
+
+
+def _norm(x: np.ndarray) -> float:
+    """``float(np.linalg.norm(x))`` of a 1-D float x, bit for bit (it is ``sqrt(x @ x)``),
+    without its dispatch: CG calls it every iteration of a 150-unknown system."""
+    return math.sqrt(float(x @ x))
 
 
 def conjugate_gradient_reference(A: np.ndarray, b: np.ndarray) -> np.ndarray:

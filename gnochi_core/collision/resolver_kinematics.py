@@ -26,6 +26,8 @@ import numpy as np
 
 from gnochi_core.body.rotations import axis_angle_to_matrix
 
+from .resolver_rowops import cross3
+
 __all__ = ["DOF", "subtree_matrix", "joint_points", "vertex_arms", "point_arms", "normal_rows",
            "point_jacobians", "apply_increment", "kinetic_metric"]  # fmt: skip
 
@@ -80,9 +82,11 @@ def point_arms(points: np.ndarray, weights: np.ndarray, joints: np.ndarray, sub:
 
 def normal_rows(arms: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Jacobian rows (n, 75) of ``n · x`` for arms (n, 24, 3) and unit normals (n, 3)."""
-    n = arms.shape[0]
-    rot = np.cross(arms, normals[:, None, :])  # ω · (a × n) = n · (ω × a)
-    return np.concatenate([rot.reshape(n, -1), normals], axis=1)
+    n, nj, _ = arms.shape
+    out = np.empty((n, nj * 3 + 3), dtype=np.result_type(arms, normals))
+    cross3(arms, normals[:, None, :], out=out[:, :nj * 3].reshape(n, nj, 3))  # ω · (a × n) = n · (ω × a)
+    out[:, nj * 3:] = normals
+    return out
 
 
 def point_jacobians(arms: np.ndarray) -> np.ndarray:

@@ -148,6 +148,33 @@ class _Part:
     box: tuple  # (lo (3,), hi (3,)) float32, local frame: where the face grid has a nearest node
 
 
+@dataclass(frozen=True)
+class _PartRows:
+    """The `_Part` fields a rigid lookup needs, one row per part (or, after `take`, per
+    (point, part) pair): `trilinear` reads them as it reads one `_Part`, so a whole batch of
+    pairs on different parts is one call."""
+
+    base: np.ndarray  # (k,) int64
+    s0: np.ndarray  # (k,) int64
+    s1: np.ndarray  # (k,) int64
+    origin: np.ndarray  # (k, 3) float32
+    hi: np.ndarray  # (k, 3) float32
+    box_lo: np.ndarray  # (k, 3) float32
+    box_hi: np.ndarray  # (k, 3) float32
+
+    @classmethod
+    def of(cls, parts) -> "_PartRows":
+        return cls(base=np.array([p.base for p in parts], dtype=np.int64),
+                   s0=np.array([p.s0 for p in parts], dtype=np.int64),
+                   s1=np.array([p.s1 for p in parts], dtype=np.int64),
+                   origin=np.stack([p.origin for p in parts]), hi=np.stack([p.hi for p in parts]),
+                   box_lo=np.stack([p.box[0] for p in parts]),
+                   box_hi=np.stack([p.box[1] for p in parts]))  # fmt: skip
+
+    def take(self, idx: np.ndarray) -> "_PartRows":
+        return _PartRows(*(getattr(self, f).take(idx, axis=0) for f in self.__dataclass_fields__))
+
+
 class PartSDF:
     """Per-part SDF grids of one body (module docstring). Build it with `load_part_sdf`.
 
@@ -206,6 +233,7 @@ class PartSDF:
                 box=((o - 0.5 * h).astype(np.float32), (o + ext + 0.5 * h).astype(np.float32)),
             ))
         self._parts = tuple(parts)
+        self._rows = _PartRows.of(parts)
         self._inv_h = np.float32(1.0 / h)
         self.rest_joints = np.asarray(arrays["rest_joints"], dtype=np.float64).reshape(_NJ, 3)
         self.parents = np.asarray(arrays["parents"], dtype=np.int64)
@@ -273,10 +301,14 @@ class PosedPartSDF:
         tA = t - np.einsum("kab,kb->ka", R, owner.rest_joints)  # x_posed = R x_rest + tA
         self._R = R.astype(np.float32)
         self._RT = np.ascontiguousarray(np.swapaxes(R, 1, 2)).astype(np.float32)
+        # (3, 72): [R_0 | R_1 | ...], so p @ _Rcat holds p @ R_j for every part j (the same
+        # BLAS rows as one part at a time); _RTcat the same for R_j^T
+        self._Rcat = np.ascontiguousarray(self._R.transpose(1, 0, 2).reshape(3, 3 * _NJ))
+        self._RTcat = np.ascontiguousarray(self._RT.transpose(1, 0, 2).reshape(3, 3 * _NJ))
         self._qoff = (-np.einsum("ka,kab->kb", t, R)).astype(np.float32)  # q = p @ R + qoff
-        # skinning transforms as rows of 3x4 blocks, and per vertex M_v = sum_k w_vk A_k
+        # skinning transforms as rows of 3x4 blocks (per vertex blends: `_M`, on first use)
         self._A = np.concatenate([R, tA[:, :, None]], axis=2).reshape(_NJ, 12).astype(np.float32)
-        self._M = owner._W @ self._A
+        self._Mv = None
         cen = np.stack([p.centre for p in owner._parts])
         self._centre = (np.einsum("kab,kb->ka", R, cen) + t).astype(np.float32)
         self._r2 = np.array([p.radius ** 2 for p in owner._parts], dtype=np.float32)
@@ -293,6 +325,14 @@ class PosedPartSDF:
         p, shape = _as_points(points)
         d, g = self._query(p, _parts_mask(parts, len(p)), grad=True)
         return d.reshape(shape), g.reshape(shape + (3,))
+
+    @property
+    def _M(self) -> np.ndarray:
+        """(V, 12) per vertex LBS transform ``M_v = sum_k w_vk A_k``. Only the blend zones
+        need it (a V x 24 x 12 product, the costliest part of posing): rigid queries skip it."""
+        if self._Mv is None:
+            self._Mv = self._o._W @ self._A
+        return self._Mv
 
     # ------------------------------------------------------------------ the posed mesh
     def _posed_mesh(self):
@@ -326,6 +366,8 @@ class PosedPartSDF:
 
     # ------------------------------------------------------------------ the query
     def _query(self, P: np.ndarray, mask, grad: bool):
+        if not self._blend_zones:
+            return self._query_rigid(P, mask, grad)
         o = self._o
         n = len(P)
         rank = np.full(n, np.inf, dtype=np.float32)
@@ -404,13 +446,66 @@ class PosedPartSDF:
             if grad:
                 gout[flip] = -gout[flip]
         if grad:
-            nrm = np.sqrt(np.einsum("ni,ni->n", gout, gout))
-            np.divide(gout, np.maximum(nrm, 1e-12)[:, None], out=gout)
+            _normalize(gout)
+        return val, gout
+
+    def _query_rigid(self, P: np.ndarray, mask, grad: bool):
+        """``blend=False``: the smallest grid value over the parts whose posed bounding sphere
+        and box hold the point (``far`` and a zero gradient where none does).
+
+        All (point, part) pairs go through one lookup: the per-part Python loop of the blend
+        path costs more than its arithmetic at the resolver's few hundred points. The result
+        is bit for bit that loop's (a tie goes to the lower part index, as a later part
+        replaced an earlier one only when strictly nearer)."""
+        o = self._o
+        n = len(P)
+        val = np.full(n, o.far, dtype=np.float32)
+        gout = np.zeros((n, 3), dtype=np.float32) if grad else None
+        # 1. candidate pairs: the point inside the part's posed bounding sphere (and allowed)
+        acc = np.empty((n, _NJ), dtype=np.float32)
+        tmp = np.empty((n, _NJ), dtype=np.float32)
+        for k, out in enumerate((acc, tmp, tmp)):
+            np.subtract(P[:, k:k + 1], self._centre[:, k], out=out)
+            np.multiply(out, out, out=out)
+            if k:
+                acc += out
+        inside = acc <= self._r2
+        if mask is not None:
+            inside &= mask
+        pair = np.flatnonzero(inside)  # point-major: pair = point * 24 + part
+        if pair.size == 0:
+            return val, gout
+        pj = pair % _NJ
+        # 2. local coordinates, inside the part's box
+        q = (P @ self._Rcat).reshape(n * _NJ, 3).take(pair, axis=0)
+        q += self._qoff.take(pj, axis=0)
+        rows = o._rows.take(pj)
+        keep = np.flatnonzero(np.all((q >= rows.box_lo) & (q <= rows.box_hi), axis=1))
+        if keep.size < pair.size:
+            pair, q, rows = pair.take(keep), q.take(keep, axis=0), rows.take(keep)
+        # 3. lookups, and per point the smallest valid value (first part on ties)
+        v, g = trilinear(o, rows, q, grad=grad)
+        ok = np.flatnonzero(~np.isnan(v))
+        table = np.full(n * _NJ, np.inf, dtype=np.float32)
+        table[pair.take(ok)] = v.take(ok)
+        best = table.reshape(n, _NJ).argmin(1) + np.arange(0, n * _NJ, _NJ)  # flat pair index
+        vmin = table.take(best)
+        won = np.flatnonzero(vmin < val)
+        val[won] = vmin.take(won)
+        if grad and won.size:
+            which = np.full(n * _NJ, -1, dtype=np.int64)  # pair -> its row in v and g
+            which[pair.take(ok)] = ok
+            bw = best.take(won)
+            gw = g.take(which.take(bw), axis=0) @ self._RTcat  # (m, 72): g @ R_j^T for every j
+            sel = np.arange(won.size) * _NJ + bw % _NJ
+            gout[won] = gw.reshape(-1, 3).take(sel, axis=0)
+            _normalize(gout)
         return val, gout
 
     def _rigid_pass(self, j, idx, p, rank, val, gout, pending, grad):
-        """Candidates (idx, p) of part j: rigid answers into rank / val / gout; blend-zone
-        candidates (and invalid cells inside the box) queued in `pending`."""
+        """Candidates (idx, p) of part j (blend path; rigid parts: `_query_rigid`): rigid
+        answers into rank / val / gout; blend-zone candidates (and invalid cells inside the
+        box) queued in `pending`."""
         o = self._o
         part = o._parts[j]
         q = p @ self._R[j]
@@ -424,12 +519,6 @@ class PosedPartSDF:
             q, idx = q.take(keep, axis=0), idx.take(keep)
         v, g = trilinear(o, part, q, grad=grad)
         ok = ~np.isnan(v)
-        if not self._blend_zones:  # rigid parts, union: the smallest signed value wins
-            ok = np.flatnonzero(ok)
-            vv = v.take(ok)
-            self._keep_better(j, idx.take(ok), vv, val, vv, g.take(ok, axis=0) if grad else None,
-                              rank, val, gout)  # fmt: skip
-            return
         self._grid_in[idx[ok & (v < -o.sign_tolerance)]] = True
         code = face_at(o, part, q)
         rig = np.flatnonzero(ok & (code < 0))
@@ -614,6 +703,12 @@ class PosedPartSDF:
         far = dist > 1e-6
         g = np.where(far[:, None], off * (sign / np.maximum(dist, 1e-12))[:, None], nrm)
         return sign * dist, dist, g
+
+
+def _normalize(g: np.ndarray) -> None:
+    """Scale the rows of g (n, 3) to unit length in place (zero rows stay zero)."""
+    nrm = np.sqrt(np.einsum("ni,ni->n", g, g))
+    np.divide(g, np.maximum(nrm, 1e-12)[:, None], out=g)
 
 
 def sdf_naive_min(sdf: PartSDF, points, G) -> np.ndarray:

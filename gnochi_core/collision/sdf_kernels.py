@@ -1,6 +1,7 @@
 """Array kernels of `sdf_fast` (numpy only): grid lookups and closest points on triangles.
 
-``o`` is a `PartSDF` and ``part`` one of its `_Part` records; everything else is plain arrays
+``o`` is a `PartSDF` and ``part`` one of its `_Part` records (for `trilinear` also a
+`_PartRows` of per-point fields, one part per point); everything else is plain arrays
 (float32 points (n, 3), int32 face ids (n,)).
 """
 
