@@ -13,16 +13,6 @@ from gnochi_core.collision.resolver_rowops import cross3, put_rows, sum3
 
 
 @pytest.fixture(scope="module")
-def body(open_body):
-    return open_body
-
-
-@pytest.fixture(scope="module")
-def model(open_body_model):
-    return open_body_model
-
-
-@pytest.fixture(scope="module")
 def part_sdf():
     from gnochi_core.collision.sdf_fast import load_part_sdf
 
@@ -65,7 +55,8 @@ def test_cg_norm_is_linalg_norm():
 
 # ------------------------------------------------------------------------------ posing
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_pose_is_lbs_bit_for_bit(model, seed):
+def test_pose_is_lbs_bit_for_bit(open_body_model, seed):
+    model = open_body_model
     """`BodyModel.pose` (coordinate-major skinning) against `kinematics.lbs` + transl."""
     rot, transl = _posed(model, seed)
     verts, G, A = model.pose(rot, transl)
@@ -92,7 +83,8 @@ def _capsule_distance_reference(model, points, G, which):
     return out
 
 
-def test_capsule_distances_match_reference(model):
+def test_capsule_distances_match_reference(open_body_model):
+    model = open_body_model
     rot, transl = _posed(model, 4)
     verts, G, _ = model.pose(rot, transl)
     rng = np.random.default_rng(4)
@@ -139,7 +131,8 @@ def _rigid_reference(sdf, posed, P, mask):
 
 
 @pytest.mark.parametrize("with_mask", [False, True])
-def test_rigid_batch_matches_part_loop(body, part_sdf, with_mask):
+def test_rigid_batch_matches_part_loop(open_body, part_sdf, with_mask):
+    body = open_body
     rng = np.random.default_rng(5)
     out = body.forward(rng.normal(0.0, 0.3, (24, 3)))
     pts = out.vertices[rng.choice(len(out.vertices), 1500, replace=False)]
@@ -154,7 +147,8 @@ def test_rigid_batch_matches_part_loop(body, part_sdf, with_mask):
     assert (d == part_sdf.far).any() and (d < part_sdf.far).mean() > 0.5
 
 
-def test_blend_vertex_transforms_are_lazy(body, part_sdf):
+def test_blend_vertex_transforms_are_lazy(open_body, part_sdf):
+    body = open_body
     out = body.forward(np.zeros((24, 3)))
     posed = part_sdf.pose(out.transforms, blend=False)
     posed.sdf(out.vertices[:100])
