@@ -432,12 +432,11 @@ _GRAPHS: dict = {}
 
 @dataclass(frozen=True)
 class _Graph:
-    """A face array's topology: its used vertices, unique edges and faces as indices into
-    them, and each used vertex's edges (``inc[start[i]:start[i + 1]]``)."""
+    """A face array's topology: its used vertices, unique edges as index pairs into them, and
+    each used vertex's edges (``inc[start[i]:start[i + 1]]``)."""
 
     used: np.ndarray
     edges: np.ndarray
-    faces: np.ndarray
     inc: np.ndarray
     start: np.ndarray
 
@@ -458,7 +457,7 @@ def _mesh_graph(f: np.ndarray) -> _Graph:
         start = np.searchsorted(ends[order], np.arange(len(used)))
         if len(_GRAPHS) > 8:
             _GRAPHS.clear()
-        _GRAPHS[key] = _Graph(used, ep, g, inc, start)
+        _GRAPHS[key] = _Graph(used, ep, inc, start)
     return _GRAPHS[key]
 
 
@@ -476,19 +475,17 @@ def longest_edge_at(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 @dataclass
 class _Side:
     """One mesh of a pair, against the other: its used vertices p, the exact inside mask of
-    p in the other mesh, the nearest other-vertex distances d (exact up to `bound`, inf
-    beyond) and the lower bound `clear` on the distance of p to the other surface."""
+    p in the other mesh and the nearest other-vertex distances d (exact up to `bound`, inf
+    beyond)."""
 
     v: np.ndarray
     f: np.ndarray
     p: np.ndarray
-    g: np.ndarray  # faces as triples into p
     tree: object  # cKDTree over p
     r: float  # the longest edge
     inside: np.ndarray | None = None
     d: np.ndarray | None = None
     bound: float = 0.0
-    clear: np.ndarray | None = None
 
 
 def _pair_sides(va, fa, vb, fb, margin: float) -> tuple[_Side, _Side]:
@@ -498,18 +495,17 @@ def _pair_sides(va, fa, vb, fb, margin: float) -> tuple[_Side, _Side]:
     sides = []
     for v, f in ((va, fa), (vb, fb)):
         gr = _mesh_graph(f)
-        p, ep, g = v[gr.used], gr.edges, gr.faces
+        p, ep = v[gr.used], gr.edges
         elen = row_norms(p[ep[:, 0]] - p[ep[:, 1]])
-        sides.append((_Side(v, f, p, g, cKDTree(p), float(elen.max())), ep, elen))
+        sides.append((_Side(v, f, p, cKDTree(p), float(elen.max())), ep, elen))
     for (s, ep, elen), (o, _, _) in ((sides[0], sides[1]), (sides[1], sides[0])):
-        s.inside, s.d, s.bound, s.clear = _inside_other(s.p, ep, elen, o, margin)
+        s.inside, s.d, s.bound = _inside_other(s.p, ep, elen, o, margin)
     return sides[0][0], sides[1][0]
 
 
 def _inside_other(p, ep, elen, o: _Side, margin: float):
     """(mask of the points p inside the other mesh o, their nearest-vertex distances to it
-    (exact up to the returned bound, inf beyond), that bound, the lower bounds ``d - r_o`` on
-    their distance to its surface).
+    (exact up to the returned bound, inf beyond), that bound).
 
     p: the used vertices of a mesh whose edges (index pairs into p) are `ep`, of lengths
     `elen`. A winding number is computed only for a point near the other surface, and for
@@ -530,7 +526,7 @@ def _inside_other(p, ep, elen, o: _Side, margin: float):
     d = np.full(n, np.inf)
     if boxed.any():
         d[boxed], _ = o.tree.query(p[boxed], k=1, distance_upper_bound=bound)
-    clear = d - o.r
+    clear = d - o.r  # a lower bound on the distance to the other surface
     safe = (clear[ep[:, 0]] > elen) | (clear[ep[:, 1]] > elen)
     e = ep[safe]
     ncomp, label = connected_components(
@@ -544,17 +540,17 @@ def _inside_other(p, ep, elen, o: _Side, margin: float):
     inside_piece = np.zeros(ncomp, bool)
     if len(test):
         inside_piece[label[test]] = winding_numbers(p[test], o.v, o.f) > 0
-    return inside_piece[label], d, bound, clear
+    return inside_piece[label], d, bound
 
 
-def _sides_distance(a: _Side, b: _Side, margin: float) -> float:
+def _sides_distance(a: _Side, b: _Side) -> float:
     """`min_surface_distance` from the two sides."""
     ways = ((a, b), (b, a))
     if a.inside.any() or b.inside.any():
         return -max(float(_unsigned_distance(s.p[s.inside], o.v, o.f).max()) for s, o in ways
                     if s.inside.any())  # fmt: skip
     return min(min_vertex_surface_distance(s.p, o.v, o.f, s.bound, tree=o.tree, radius=o.r,
-                                           nearest=np.where(s.d <= s.bound, s.d, np.inf))
+                                           nearest=s.d)
                for s, o in ways)  # fmt: skip
 
 
@@ -571,7 +567,7 @@ def min_surface_distance(va, fa, vb, fb, margin: float = 0.05) -> float:
     The same value as `min_surface_distance_reference`."""
     va, fa = _mesh(va, fa)
     vb, fb = _mesh(vb, fb)
-    return _sides_distance(*_pair_sides(va, fa, vb, fb, margin), margin)
+    return _sides_distance(*_pair_sides(va, fa, vb, fb, margin))
 
 
 def min_surface_distance_reference(va, fa, vb, fb) -> float:
