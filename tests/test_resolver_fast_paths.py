@@ -9,7 +9,7 @@ import pytest
 
 from gnochi_core.body import kinematics as K
 from gnochi_core.body.rotations import axis_angle_to_matrix
-from gnochi_core.collision.resolver_rowops import cross3, put_rows, sum3
+from gnochi_core.util import cross3, put_rows, sum3
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,10 @@ import numpy as np
 
 from gnochi_core.body import kinematics as K
 from gnochi_core.body.skeleton import NUM_JOINTS
-from gnochi_core.util import cols_max, cols_min, in_box
+from gnochi_core.util import cols_max, cols_min, cross3, in_box, sum3
 
 from .capsules import capsule_distance_matrix
 from .resolver_kinematics import subtree_matrix
-from .resolver_rowops import cross3, sum3
 
 __all__ = ["BodyModel"]
 

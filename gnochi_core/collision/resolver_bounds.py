@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .resolver_rowops import put_rows, sum3
+from gnochi_core.util import put_rows, row_norms
 
 __all__ = ["DistanceBounds"]
 
@@ -33,7 +33,7 @@ class DistanceBounds:
         and iteration, in order."""
         local = _local(posed, posed)
         prev = self._motion.get(b)
-        total = 0.0 if prev is None else prev[1] + float(np.sqrt(_sq_dist(local, prev[0]).max()))
+        total = 0.0 if prev is None else prev[1] + float(row_norms(local - prev[0]).max())
         self._motion[b] = (local, total)
         return total
 
@@ -60,7 +60,7 @@ class DistanceBounds:
         lb, pos, moved = st
         xs = _local(ps, po).take(candidates, axis=0)
         total = self._motion[o][1]
-        bound = (lb.take(candidates) - np.sqrt(_sq_dist(xs, pos.take(candidates, axis=0)))
+        bound = (lb.take(candidates) - row_norms(xs - pos.take(candidates, axis=0))
                  - (total - moved.take(candidates)))  # fmt: skip
         return candidates[bound < threshold]
 
@@ -80,13 +80,6 @@ class DistanceBounds:
         st[0][idx] = np.minimum(d, self._FAR) - self._SLACK
         put_rows(st[1], idx, _local(ps, po).take(idx, axis=0))
         st[2][idx] = self._motion[o][1]
-
-
-def _sq_dist(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Squared distances (n,) between rows of x and y (n, 3) (`sum3`: no short-row reduce)."""
-    diff = x - y
-    np.square(diff, out=diff)
-    return sum3(diff)
 
 
 def _local(ps, po) -> np.ndarray:

@@ -25,8 +25,7 @@ from functools import lru_cache
 import numpy as np
 
 from gnochi_core.body.rotations import axis_angle_to_matrix
-
-from .resolver_rowops import cross3
+from gnochi_core.util import cross3
 
 __all__ = ["DOF", "subtree_matrix", "joint_points", "vertex_arms", "point_arms", "normal_rows",
            "point_jacobians", "apply_increment", "kinetic_metric"]  # fmt: skip
