@@ -70,9 +70,9 @@ class Refiner:
         return intersection_volume(self.out_c.vertices, self.faces, v_r, self.faces, self.voxel) * 1e6
 
     def touching(self, aa, t, inter: float) -> bool:
-        """Contact (DESIGN.md): Inter > 0, or min distance <= 1 cm, estimated as
-        `collision.estimate` does (either body's vertices in the other's part SDF, whose
-        ~4 cm band covers the 1 cm), without its Inter estimate."""
+        """Contact (DESIGN.md): Inter > 0, or min distance <= 1 cm, the distance estimated by
+        `collision.estimate` (either body's vertices in the other's part SDF)."""
+        from gnochi_core.collision.estimate import estimate_min_distance
         from gnochi_core.collision.metrics import CONTACT_M
 
         if inter > 0:
@@ -80,9 +80,7 @@ class Refiner:
         if self._sdf_c is None:
             self._sdf_c = self.cp.part_sdf.pose(self.out_c.transforms)
         out_r = self.cp.body.forward(aa, t)
-        d = min(float(self._sdf_c.sdf(out_r.vertices).min()),
-                float(self.cp.part_sdf.pose(out_r.transforms).sdf(self.out_c.vertices).min()))
-        return d <= CONTACT_M
+        return estimate_min_distance(self.cp.part_sdf, self.out_c, out_r, self._sdf_c) <= CONTACT_M
 
     def resolve(self, aa, t):
         from gnochi_core.collision.resolver import resolve_poses

@@ -49,15 +49,28 @@ def _subsample_min_distance(va: np.ndarray, vb: np.ndarray, k: int = 1500) -> fl
     return float(np.sqrt(best))
 
 
-def estimate_pair(part_sdf, body, out_c, out_r, voxel: float = 0.005, cell: float = 0.02) -> dict:
-    """{min_distance_m, inter_cm3, iou} for two posed bodies (BodyOutput of `Body.forward`)."""
-    posed_c = part_sdf.pose(out_c.transforms)
-    posed_r = part_sdf.pose(out_r.transforms)
+def _gaps(part_sdf, posed_c, posed_r, out_c, out_r):
+    """(signed distances of R's vertices to C, of C's to R, the min distance estimate)."""
     d_r_in_c = posed_c.sdf(out_r.vertices)
     d_c_in_r = posed_r.sdf(out_c.vertices)
     dmin = float(min(d_r_in_c.min(), d_c_in_r.min()))
     if dmin >= 0.9 * float(getattr(part_sdf, "far", 1.0)):
         dmin = _subsample_min_distance(out_c.vertices, out_r.vertices)
+    return d_r_in_c, d_c_in_r, dmin
+
+
+def estimate_min_distance(part_sdf, out_c, out_r, posed_c=None) -> float:
+    """`estimate_pair`'s min distance alone (m); posed_c: C's posed part SDF, when the caller
+    keeps it (C fixed against many R)."""
+    posed_c = part_sdf.pose(out_c.transforms) if posed_c is None else posed_c
+    return _gaps(part_sdf, posed_c, part_sdf.pose(out_r.transforms), out_c, out_r)[2]
+
+
+def estimate_pair(part_sdf, body, out_c, out_r, voxel: float = 0.005, cell: float = 0.02) -> dict:
+    """{min_distance_m, inter_cm3, iou} for two posed bodies (BodyOutput of `Body.forward`)."""
+    posed_c = part_sdf.pose(out_c.transforms)
+    posed_r = part_sdf.pose(out_r.transforms)
+    d_r_in_c, d_c_in_r, dmin = _gaps(part_sdf, posed_c, posed_r, out_c, out_r)
     inside = np.concatenate([out_r.vertices[d_r_in_c < 0], out_c.vertices[d_c_in_r < 0]])
     inter = 0.0
     if len(inside):
