@@ -1,8 +1,9 @@
 """GNOCHI pose copilot for Blender 4.2+: generate close, collision-free reaction poses.
 
 3D Viewport > Sidebar (N) > GNOCHI. The pose math and the networks are `gnochi_core` (bundled
-as a pure-Python wheel; numpy comes with Blender); `bridge` is the only module that reads or
-writes bpy poses. `batch.py` is the headless batch script (see its docstring).
+as a pure-Python wheel; numpy comes with Blender); `bridge` (with `controls` for a Rigify rig's
+controls) is the only code that reads or writes bpy poses. `batch.py` is the headless batch
+script (see its docstring).
 """
 
 from __future__ import annotations

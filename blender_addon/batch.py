@@ -63,8 +63,9 @@ def _reaction(bpy, bridge, scene, name: str | None, cond):
     else:
         obj = scene.gnochi.reaction
         if obj is None:
-            obj = bridge.add_gnochi_body(bpy.context, bridge.REACTION_NAME,
-                                         color=bridge.REACTION_COLOR)
+            obj = bridge.add_gnochi_body(
+                bpy.context, bridge.REACTION_NAME, color=bridge.REACTION_COLOR
+            )
             log.info("created the reaction armature %r", obj.name)
     if obj == cond:
         raise ValueError("the reaction and the conditioning must be different armatures")
@@ -76,8 +77,8 @@ def run(args, bridge=None) -> dict:
     import bpy
 
     from gnochi_core.cli.blender import parse_frames
-    from gnochi_core.data.posefile import Pose
-    from gnochi_core.data.temporal import smooth_poses
+    from gnochi_core.pose import Pose
+    from gnochi_core.rig.smoothing import smooth_poses
 
     bridge = _bridge() if bridge is None else bridge
     t0 = time.perf_counter()
@@ -91,12 +92,16 @@ def run(args, bridge=None) -> dict:
     cond = bpy.data.objects.get(args.conditioning)
     if cond is None or cond.type != "ARMATURE":
         arms = sorted(o.name for o in bpy.data.objects if o.type == "ARMATURE")
-        raise ValueError(f"--conditioning {args.conditioning!r}: no armature of that name; "
-                         f"armatures in {blend.name}: {arms or 'none'}")
+        raise ValueError(
+            f"--conditioning {args.conditioning!r}: no armature of that name; "
+            f"armatures in {blend.name}: {arms or 'none'}"
+        )
     if not 0 <= args.candidate < args.samples:
         raise ValueError(f"--candidate {args.candidate} must be in [0, --samples {args.samples})")
     reaction = _reaction(bpy, bridge, scene, args.reaction, cond)
-    bridge.check_reaction(reaction)  # an unmapped rig or a Rigify rig without controls fails before any work
+    bridge.check_reaction(
+        reaction
+    )  # an unmapped rig or a Rigify rig without controls fails before any work
     cp = bridge.copilot()
     fix, refine = not args.no_fix, args.refine
     frames = list(range(first, last + 1))
@@ -120,13 +125,22 @@ def run(args, bridge=None) -> dict:
             inter.append(float(r.inter_cm3))
             contact.append(bool(r.contact))
             wm.progress_update(i + 1)
-            log.info("frame %d (%d/%d): Inter %.1f cm3, min distance %.1f cm%s", f, i + 1,
-                     len(frames), r.inter_cm3, 100 * r.min_distance_m,
-                     ", contact" if r.contact else "")
+            log.info(
+                "frame %d (%d/%d): Inter %.1f cm3, min distance %.1f cm%s",
+                f,
+                i + 1,
+                len(frames),
+                r.inter_cm3,
+                100 * r.min_distance_m,
+                ", contact" if r.contact else "",
+            )
         # 2. Optional temporal smoothing of the reaction
         if args.smooth > 0:
-            aa, tr = smooth_poses(np.stack([p.axis_angle for p in poses]),
-                                  np.stack([p.transl for p in poses]), args.smooth)
+            aa, tr = smooth_poses(
+                np.stack([p.axis_angle for p in poses]),
+                np.stack([p.transl for p in poses]),
+                args.smooth,
+            )
             poses = [Pose(a, t) for a, t in zip(aa, tr)]
         # 3. Pose and key the reaction on every frame
         for i, (f, pose) in enumerate(zip(frames, poses)):
@@ -144,12 +158,23 @@ def run(args, bridge=None) -> dict:
         raise RuntimeError(f"internal error: the input {blend} changed during the batch")
     keys = _keyed_frames(reaction, first, last)
     return {
-        "frames": len(frames), "keys": keys,
-        "inter_cm3_mean": float(np.mean(inter)), "contact_rate": float(np.mean(contact)),
-        "out": str(out), "input": str(blend), "input_sha256": sha_in,
-        "conditioning": cond.name, "reaction": reaction.name, "first_frame": first,
-        "last_frame": last, "samples": args.samples, "seed": args.seed,
-        "candidate": args.candidate, "smooth": args.smooth, "fix": fix, "refine": refine,
+        "frames": len(frames),
+        "keys": keys,
+        "inter_cm3_mean": float(np.mean(inter)),
+        "contact_rate": float(np.mean(contact)),
+        "out": str(out),
+        "input": str(blend),
+        "input_sha256": sha_in,
+        "conditioning": cond.name,
+        "reaction": reaction.name,
+        "first_frame": first,
+        "last_frame": last,
+        "samples": args.samples,
+        "seed": args.seed,
+        "candidate": args.candidate,
+        "smooth": args.smooth,
+        "fix": fix,
+        "refine": refine,
         "seconds": time.perf_counter() - t0,
     }
 
@@ -178,15 +203,18 @@ def _fcurves(anim_utils, obj, action):
 
 
 def summary_text(r: dict) -> str:
-    return (f"GNOCHI batch: {r['frames']} frames ({r['first_frame']}-{r['last_frame']}), "
-            f"{r['keys']} keyed, mean Inter {r['inter_cm3_mean']:.1f} cm3, contact rate "
-            f"{100 * r['contact_rate']:.0f}%, {r['seconds']:.1f} s -> {r['out']}")
+    return (
+        f"GNOCHI batch: {r['frames']} frames ({r['first_frame']}-{r['last_frame']}), "
+        f"{r['keys']} keyed, mean Inter {r['inter_cm3_mean']:.1f} cm3, contact rate "
+        f"{100 * r['contact_rate']:.0f}%, {r['seconds']:.1f} s -> {r['out']}"
+    )
 
 
 # --------------------------------------------------------------------- as a script
 def _ensure_gnochi_core(here: Path) -> None:
     try:
         import gnochi_core  # noqa: F401  (the enabled extension's wheel, or an install)
+
         return
     except ImportError:
         pass
@@ -195,8 +223,10 @@ def _ensure_gnochi_core(here: Path) -> None:
 
     wheels = sorted((here / "wheels").glob("gnochi-*.whl"))
     if not wheels:
-        raise ImportError("gnochi_core is not importable and no bundled wheel was found: "
-                          "install and enable the GNOCHI extension")
+        raise ImportError(
+            "gnochi_core is not importable and no bundled wheel was found: "
+            "install and enable the GNOCHI extension"
+        )
     dst = tempfile.mkdtemp(prefix="gnochi_core_")
     with zipfile.ZipFile(wheels[-1]) as z:
         z.extractall(dst)
@@ -215,8 +245,9 @@ def _addon():
         if f and Path(f).resolve() == init:
             return mod
     _ensure_gnochi_core(here)
-    spec = importlib.util.spec_from_file_location("gnochi_copilot", init,
-                                                  submodule_search_locations=[str(here)])
+    spec = importlib.util.spec_from_file_location(
+        "gnochi_copilot", init, submodule_search_locations=[str(here)]
+    )
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
@@ -235,7 +266,7 @@ def _bridge():
 def main(argv: list[str] | None = None) -> int:
     """`blender -b F --python batch.py -- ARGS`: ARGS after the `--`."""
     if argv is None:
-        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else []
+        argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     try:
         bridge = _bridge()

@@ -1,21 +1,15 @@
-"""The only code that reads or writes bpy poses: bpy data <-> numpy, then gnochi_core.
+"""The bpy <-> numpy bridge: bpy data <-> numpy, then gnochi_core.
 
 Everything here is conversion. Bone frames are read as ``object.matrix_world @ bone matrix``
 (world space, so both characters share one frame), their object scale is removed, and Blender's
-Z-up world becomes our Y-up frame with `retarget.blender_to_gnochi`. The pose math (bone maps,
-rest-pose-aware retargeting, world-to-basis) is `gnochi_core.data.retarget`; generation is
-`gnochi_core.copilot`. Writing goes back through ``pose_bone.matrix_basis``.
+Z-up world becomes our Y-up frame (`convert`). The pose math (bone maps, rest-pose-aware
+retargeting, world-to-basis) is `gnochi_core.rig`; generation is `gnochi_core.copilot.copilot`.
+Writing goes back through ``pose_bone.matrix_basis``, or, on a generated Rigify rig, onto its
+controls (`controls`).
 
 The conditioning armature is only ever read, from the evaluated depsgraph (so constraints, IK
-and drivers count). Caches (the Copilot, retargeters, bone-map status) are per session and
-keyed by everything they depend on.
-
-A generated Rigify rig as the reaction (`control_plan`): its DEF- bones follow constraints, so
-the pose goes onto its controls (`bone_maps.rigify_control_map`, targets from
-`retarget.ControlDrive`): the limbs are switched to FK, each level of controls is set through
-``pose_bone.matrix`` once the levels above it are evaluated (the rig's own MCH parents and
-follow sliders count), the twist tweaks take what is left, and the evaluated DEF- bones are
-measured against the pose (`write_error`).
+and drivers count). Caches (the Copilot, retargeters, bone-map status, and the control plans
+and write errors in `controls`) are per session and keyed by everything they depend on.
 """
 
 from __future__ import annotations
@@ -25,15 +19,41 @@ import numpy as np
 from mathutils import Matrix
 
 from gnochi_core.body.skeleton import JOINT_NAMES
-from gnochi_core.data import retarget as rt
-from gnochi_core.data.bone_maps import PRESET_DESCRIPTIONS, detect_bone_map, rigify_control_map
-from gnochi_core.data.posefile import Pose
+from gnochi_core.pose import Pose
+from gnochi_core.rig.bone_maps import PRESET_DESCRIPTIONS, detect_bone_map
+from gnochi_core.rig.frames import gnochi_to_blender
+from gnochi_core.rig.retarget import Retargeter
+from gnochi_core.rig.skeleton import Rig, smpl_rig, world_to_basis
+
+from . import controls
+from .controls import ControlPlan
+from .convert import matrices, to_ours, uniform_scale
+
+__all__ = [
+    "REACTION_NAME",
+    "BODY_NAME",
+    "REACTION_COLOR",
+    "BODY_COLOR",
+    "copilot",
+    "body",
+    "clear_caches",
+    "rig_of",
+    "bone_map_of",
+    "bone_map_status",
+    "preset_label",
+    "retargeter",
+    "read_pose",
+    "write_pose",
+    "keyframe_pose",
+    "control_plan",
+    "check_reaction",
+    "reaction_status",
+    "add_gnochi_body",
+]
 
 REACTION_NAME = "GNOCHI reaction"
 BODY_NAME = "GNOCHI body"
-_SCALE_TOL = 1e-4
-_cache: dict = {"copilot": None, "body": None, "retargeters": {}, "maps": {}, "plans": {},
-                "write_error": {}}
+_cache: dict = {"copilot": None, "body": None, "retargeters": {}, "maps": {}}
 
 
 # ------------------------------------------------------------------------ core objects
@@ -43,10 +63,11 @@ def copilot():
     Raises FileNotFoundError / ValueError naming the fix (missing or stale weights)."""
     if _cache["copilot"] is None:
         try:
-            from gnochi_core.copilot import Copilot
+            from gnochi_core.copilot.copilot import Copilot
         except ImportError as e:
-            raise FileNotFoundError(f"the bundled gnochi_core is incomplete ({e}); reinstall "
-                                    "the GNOCHI extension") from e
+            raise FileNotFoundError(
+                f"the bundled gnochi_core is incomplete ({e}); reinstall the GNOCHI extension"
+            ) from e
         _cache["copilot"] = Copilot.default()
     return _cache["copilot"]
 
@@ -64,57 +85,42 @@ def body():
 
 
 def clear_caches() -> None:
-    _cache.update(copilot=None, body=None, retargeters={}, maps={}, plans={}, write_error={})
+    _cache.update(copilot=None, body=None, retargeters={}, maps={})
+    controls.clear_caches()
 
 
 # ------------------------------------------------------------------- bpy <-> numpy
-def _matrices(collection, attr: str) -> np.ndarray:
-    """(N, 4, 4) float64 from a bpy collection's 4x4 attribute (foreach_get is column-major)."""
-    buf = np.empty(len(collection) * 16, dtype=np.float32)
-    collection.foreach_get(attr, buf)
-    return np.swapaxes(buf.reshape(-1, 4, 4), -1, -2).astype(np.float64)
-
-
-def _uniform_scale(obj, matrix_world: np.ndarray) -> float:
-    s = np.linalg.norm(matrix_world[:3, :3], axis=0)
-    if np.ptp(s) > _SCALE_TOL * s.max() or s.min() <= 0:
-        raise ValueError(f"{obj.name!r} has a non-uniform or zero scale {tuple(np.round(s, 4))}; "
-                         "apply its scale (Ctrl+A > Scale) or give it a uniform one")
-    return float(s.mean())
-
-
-def _to_ours(frames_blender: np.ndarray) -> np.ndarray:
-    """Blender world bone frames (with object scale) -> rigid frames in our Y-up world."""
-    f = frames_blender.copy()
-    f[..., :3, :3] = rt.nearest_rotation(f[..., :3, :3])
-    return rt.blender_to_gnochi(f)
-
-
 def _fingerprint(obj, rest_local: np.ndarray, matrix_world: np.ndarray) -> tuple:
     names = tuple(b.name for b in obj.data.bones)
-    return (obj.name, names, rest_local.astype(np.float32).tobytes(),
-            matrix_world.astype(np.float32).tobytes(), getattr(obj.gnochi, "bone_map", "AUTO"))
+    return (
+        obj.name,
+        names,
+        rest_local.astype(np.float32).tobytes(),
+        matrix_world.astype(np.float32).tobytes(),
+        getattr(obj.gnochi, "bone_map", "AUTO"),
+    )
 
 
 def _parent_indices(obj) -> np.ndarray:
     index = {b.name: i for i, b in enumerate(obj.data.bones)}
-    return np.array([index[b.parent.name] if b.parent else -1 for b in obj.data.bones],
-                    dtype=np.int64)
+    return np.array(
+        [index[b.parent.name] if b.parent else -1 for b in obj.data.bones], dtype=np.int64
+    )
 
 
-def rig_of(obj, matrix_world: np.ndarray | None = None) -> rt.Rig:
+def rig_of(obj, matrix_world: np.ndarray | None = None) -> Rig:
     """The armature's rest skeleton as a bpy-free `Rig` (our frame, world space, metres)."""
     if obj is None or obj.type != "ARMATURE":
         raise ValueError("expected an armature object")
     if len(obj.data.bones) == 0:
         raise ValueError(f"armature {obj.name!r} has no bones")
     mw = np.array(obj.matrix_world, dtype=np.float64) if matrix_world is None else matrix_world
-    _uniform_scale(obj, mw)
-    rest = _to_ours(mw @ _matrices(obj.data.bones, "matrix_local"))
-    return rt.Rig(tuple(b.name for b in obj.data.bones), _parent_indices(obj), rest, name=obj.name)
+    uniform_scale(obj, mw)
+    rest = to_ours(mw @ matrices(obj.data.bones, "matrix_local"))
+    return Rig(tuple(b.name for b in obj.data.bones), _parent_indices(obj), rest, name=obj.name)
 
 
-def bone_map_of(obj, rig: rt.Rig | None = None) -> tuple[str, dict]:
+def bone_map_of(obj, rig: Rig | None = None) -> tuple[str, dict]:
     """(preset, {smpl_joint: bone}) for an armature: its Object.gnochi preset, or detected.
 
     Raises ValueError listing the missing bones when no preset fits."""
@@ -127,9 +133,12 @@ def bone_map_status(obj) -> tuple[str | None, int, str]:
     """(preset or None, joints mapped, error text) for the panel; cached per rig state."""
     if obj is None or obj.type != "ARMATURE":
         return None, 0, "not an armature"
-    key = (obj.name, tuple(b.name for b in obj.data.bones),
-           tuple(b.parent.name if b.parent else "" for b in obj.data.bones),
-           getattr(obj.gnochi, "bone_map", "AUTO"))
+    key = (
+        obj.name,
+        tuple(b.name for b in obj.data.bones),
+        tuple(b.parent.name if b.parent else "" for b in obj.data.bones),
+        getattr(obj.gnochi, "bone_map", "AUTO"),
+    )
     hit = _cache["maps"].get(key)
     if hit is None:
         parents = {b.name: b.parent.name for b in obj.data.bones if b.parent}
@@ -149,24 +158,24 @@ def preset_label(preset: str | None) -> str:
     return PRESET_DESCRIPTIONS.get(preset, preset or "")
 
 
-def retargeter(obj, *, ground_scale: float | None = None, evaluated=None) -> rt.Retargeter:
+def retargeter(obj, *, ground_scale: float | None = None, evaluated=None) -> Retargeter:
     """A cached `Retargeter` for this armature's current rest pose, placement and bone map."""
     src = obj if evaluated is None else evaluated
     mw = np.array(src.matrix_world, dtype=np.float64)
-    rest_local = _matrices(obj.data.bones, "matrix_local")
+    rest_local = matrices(obj.data.bones, "matrix_local")
     key = _fingerprint(obj, rest_local, mw) + (ground_scale,)
     hit = _cache["retargeters"].get(key)
     if hit is None:
         rig = rig_of(obj, mw)
         _, mapping = bone_map_of(obj, rig)
-        hit = rt.Retargeter(rig, mapping, body(), ground_scale=ground_scale)
+        hit = Retargeter(rig, mapping, body(), ground_scale=ground_scale)
         if len(_cache["retargeters"]) > 16:
             _cache["retargeters"].clear()
         _cache["retargeters"][key] = hit
     return hit
 
 
-def read_pose(obj, depsgraph, *, ground_scale: float | None = None) -> tuple[Pose, rt.Retargeter]:
+def read_pose(obj, depsgraph, *, ground_scale: float | None = None) -> tuple[Pose, Retargeter]:
     """The armature's evaluated pose as an SMPL `Pose` in our world frame, and its retargeter.
 
     ground_scale: the horizontal scale shared with the other character (None: this rig's own
@@ -175,12 +184,12 @@ def read_pose(obj, depsgraph, *, ground_scale: float | None = None) -> tuple[Pos
     ev = obj.evaluated_get(depsgraph)
     r = retargeter(obj, ground_scale=ground_scale, evaluated=ev)
     mw = np.array(ev.matrix_world, dtype=np.float64)
-    pose_world = _to_ours(mw @ _matrices(ev.pose.bones, "matrix"))
+    pose_world = to_ours(mw @ matrices(ev.pose.bones, "matrix"))
     aa, transl = r.to_smpl(pose_world)
     return Pose(aa, transl), r
 
 
-def _written_bones(r: rt.Retargeter) -> list[int]:
+def _written_bones(r: Retargeter) -> list[int]:
     """Mapped bones and their ancestors: the bones the retarget result fixes."""
     out: set[int] = set()
     for b in r.bone[r.mapped]:
@@ -199,10 +208,10 @@ def write_pose(obj, pose: Pose, *, ground_scale: float | None = None) -> list[st
     r = retargeter(obj, ground_scale=ground_scale)
     plan = control_plan(obj, r)
     if plan is not None:
-        return _write_controls(obj, r, plan, pose)
-    _cache["write_error"].pop(obj.name, None)
-    scale = _uniform_scale(obj, np.array(obj.matrix_world, dtype=np.float64))
-    basis = rt.world_to_basis(r.rig, r.from_smpl(pose.axis_angle, pose.transl))
+        return controls.write_controls(obj, r, plan, pose)
+    controls.forget_write_error(obj)
+    scale = uniform_scale(obj, np.array(obj.matrix_world, dtype=np.float64))
+    basis = world_to_basis(r.rig, r.from_smpl(pose.axis_angle, pose.transl))
     basis[..., :3, 3] /= scale  # bone-local translations in the armature's own unit
     pelvis = int(r.bone[0])
     bones = obj.pose.bones
@@ -217,8 +226,9 @@ def write_pose(obj, pose: Pose, *, ground_scale: float | None = None) -> list[st
 
 
 def _key_rotation(pb, frame: float) -> bool:
-    path = {"QUATERNION": "rotation_quaternion",
-            "AXIS_ANGLE": "rotation_axis_angle"}.get(pb.rotation_mode, "rotation_euler")
+    path = {"QUATERNION": "rotation_quaternion", "AXIS_ANGLE": "rotation_axis_angle"}.get(
+        pb.rotation_mode, "rotation_euler"
+    )
     return pb.keyframe_insert(path, frame=frame, group=pb.name)
 
 
@@ -250,72 +260,10 @@ def keyframe_pose(obj, frame: float) -> int:
 
 
 # -------------------------------------------------------------- control rigs (Rigify)
-_SOLVE_PASSES = 4      # passes over the control levels before giving up on convergence
-_SOLVE_TOL = 1e-4      # radians / armature units: a control within this of its target is set
-_TWIST_PASSES = 3
-_WARN_DEG = 2.0        # write_error above this (degrees) is reported by Generate
-
-
-class _Plan:
-    """A rig's controls: the `ControlMap` (names) and its `ControlDrive` (math)."""
-
-    def __init__(self, cmap, drive):
-        self.map, self.drive = cmap, drive
-
-
-def _rigify_type(pb) -> str:
-    """A metarig bone's Rigify rig type ('' elsewhere); read with or without Rigify enabled."""
-    t = getattr(pb, "rigify_type", None)
-    if t is None:
-        get = getattr(pb, "bl_system_properties_get", None)  # Blender 5.0+: add-on properties
-        props = get() if get is not None else pb
-        t = props.get("rigify_type") if props is not None else None
-    return str(t or "")
-
-
-def _depends(obj) -> dict:
-    """{bone: [bones its constraints read]} (same armature only): what `ControlDrive.levels`
-    needs beyond the parents (Rigify's ORG bones copy their controls)."""
-    out = {}
-    for pb in obj.pose.bones:
-        subs = []
-        for c in pb.constraints:
-            if getattr(c, "target", None) == obj:
-                subs += [getattr(c, "subtarget", ""), getattr(c, "pole_subtarget", "")]
-            subs += [t.subtarget for t in getattr(c, "targets", ()) if t.target == obj]
-        subs = [b for b in subs if b]
-        if subs:
-            out[pb.name] = subs
-    return out
-
-
-def control_plan(obj, r: rt.Retargeter | None = None) -> _Plan | None:
-    """How GNOCHI poses this armature: None to write its mapped bones directly; a `_Plan` of its
-    controls when the mapped bones are a generated Rigify rig's DEF- bones (they follow
-    constraints). Raises ValueError naming the fix for a Rigify metarig, or for a Rigify rig
-    whose DEF- bones follow constraints but which lacks the controls."""
-    r = retargeter(obj) if r is None else r
-    bones = obj.pose.bones
-    mapped = [bones[b] for b in r.mapping.values()]
-    if any(_rigify_type(pb) for pb in mapped):
-        raise ValueError(
-            f"{obj.name!r} is a Rigify metarig (a template: posing it moves no rig). Generate the "
-            "rig (select the metarig, then Object Data Properties > Rigify > Generate Rig) and "
-            "pick the generated rig as the reaction")
-    if not all(pb.name.startswith("DEF-") for pb in mapped) or not any(pb.constraints for pb in mapped):
-        return None  # any other rig, or DEF- bones without constraints (an exported deform rig)
-    hit = _cache["plans"].get(id(r.rig))
-    if hit is None or hit[0] is not r.rig:
-        try:
-            cmap = rigify_control_map(r.mapping, r.rig.names)
-        except ValueError as e:
-            raise ValueError(f"{obj.name!r}: {e}") from None
-        drive = rt.ControlDrive(r.rig, cmap.drives, cmap.root, cmap.pivot, cmap.twist,
-                                depends=_depends(obj), swing_only=cmap.swing_only)
-        if len(_cache["plans"]) > 16:
-            _cache["plans"].clear()
-        hit = _cache["plans"][id(r.rig)] = (r.rig, _Plan(cmap, drive))
-    return hit[1]
+def control_plan(obj, r: Retargeter | None = None) -> ControlPlan | None:
+    """How GNOCHI poses this armature (`controls.control_plan`; r: its retargeter, by default
+    `retargeter(obj)`): None to write its mapped bones directly, else a plan of its controls."""
+    return controls.control_plan(obj, retargeter(obj) if r is None else r)
 
 
 def check_reaction(obj) -> None:
@@ -333,80 +281,6 @@ def reaction_status(obj) -> str:
     return ""
 
 
-def _to_armature(obj, frames_ours: np.ndarray) -> np.ndarray:
-    """Rigid frames in our world -> Blender armature space (pose_bone.matrix; no bone scale)."""
-    mw = np.array(obj.matrix_world, dtype=np.float64)
-    f = rt.gnochi_to_blender(frames_ours)
-    f[..., :3, :3] *= _uniform_scale(obj, mw)
-    return np.linalg.inv(mw) @ f
-
-
-def _evaluated(obj) -> tuple[np.ndarray, np.ndarray]:
-    """(armature-space pose matrices, our-world rigid frames) of every bone, evaluated now."""
-    bpy.context.view_layer.update()
-    ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get())
-    arm = _matrices(ev.pose.bones, "matrix")
-    return arm, _to_ours(np.array(ev.matrix_world, dtype=np.float64) @ arm)
-
-
-def _write_controls(obj, r: rt.Retargeter, plan: _Plan, pose: Pose) -> list[str]:
-    cmap, drive = plan.map, plan.drive
-    P = r.from_smpl(pose.axis_angle, pose.transl)  # the deform bones' targets, our world
-    target = _to_armature(obj, drive.targets(P))
-    bones = obj.pose.bones
-    # 1. FK on, the trunk's other controls and the twist tweaks at rest
-    for bone, prop, value in cmap.switches:
-        bones[bone][prop] = value
-    for name in (*cmap.rest, *drive.tweaks):
-        bones[name].matrix_basis = Matrix.Identity(4)
-    obj.update_tag()  # drivers read the switches
-    # 2. Controls level by level, each through its evaluated parent (pose_bone.matrix)
-    index = np.array([r.rig.index(c) for c in drive.controls])
-    for _ in range(_SOLVE_PASSES):
-        for level in drive.levels:
-            bpy.context.view_layer.update()
-            for k in level:
-                pb = bones[drive.controls[k]]
-                pb.matrix = Matrix(target[k].tolist())
-                if pb.name != drive.root:
-                    pb.location = (0.0, 0.0, 0.0)  # FK controls turn: round-off only
-                pb.scale = (1.0, 1.0, 1.0)
-        arm, world = _evaluated(obj)
-        got = arm[index]  # turned like their targets; the root (first) placed too
-        err = max(float(rt.rotation_angle(got[:, :3, :3], target[:, :3, :3]).max()),
-                  float(np.abs(got[0, :3, 3] - target[0, :3, 3]).max()))
-        if err < _SOLVE_TOL:
-            break
-    # 3. What Rigify's twist distribution leaves goes on the tweaks (Y rotation)
-    for _ in range(_TWIST_PASSES if drive.tweaks else 0):
-        angles = drive.twist(P, world)
-        if np.abs(angles).max() < _SOLVE_TOL:
-            break
-        for name, a in zip(drive.tweaks, angles):
-            pb = bones[name]
-            pb.matrix_basis = pb.matrix_basis @ Matrix.Rotation(float(a), 4, "Y")
-        _, world = _evaluated(obj)
-    # 4. Honest: how far the evaluated DEF- bones are from the pose
-    angle, dist = drive.deform_error(P, world)
-    _cache["write_error"][obj.name] = (float(np.degrees(angle.max())), float(dist.max()))
-    return list(cmap.written)
-
-
-def write_error(obj) -> tuple[float, float] | None:
-    """After `write_pose` on a control rig: the largest angle (degrees) and head distance (world
-    units) between an evaluated mapped DEF- bone and the pose; None for rigs written directly."""
-    return _cache["write_error"].get(obj.name)
-
-
-def write_warning(obj) -> str:
-    """A status line when the last `write_pose` left the DEF- bones off the pose ('' if not)."""
-    err = write_error(obj)
-    if err is None or err[0] <= _WARN_DEG:
-        return ""
-    return (f"{obj.name!r}: its DEF- bones are up to {err[0]:.1f} deg off the reaction (check "
-            "the rig's edited constraints and drivers)")
-
-
 # ------------------------------------------------------------------- the GNOCHI body
 def _set_mode(obj, mode: str) -> None:
     # Creating bones needs edit mode: bpy.ops.object.mode_set is the only way to get there.
@@ -419,15 +293,20 @@ REACTION_COLOR = (0.10, 0.45, 0.13, 1.0)
 BODY_COLOR = (0.55, 0.55, 0.58, 1.0)
 
 
-def add_gnochi_body(context, name: str = BODY_NAME, location=(0.0, 0.0, 0.0),
-                    with_mesh: bool = True, color=BODY_COLOR):
+def add_gnochi_body(
+    context,
+    name: str = BODY_NAME,
+    location=(0.0, 0.0, 0.0),
+    with_mesh: bool = True,
+    color=BODY_COLOR,
+):
     """Add an armature with SMPL's 24 joints (rest = the open body's T-pose) and, optionally,
     the open body's mesh skinned to it (with a material of `color`). Returns the armature
     object; the previously active object and its mode are restored."""
     b = body()
-    rig = rt.smpl_rig(b)
-    heads = rt.gnochi_to_blender(rig.heads)
-    tails = rt.gnochi_to_blender(rig.tails)
+    rig = smpl_rig(b)
+    heads = gnochi_to_blender(rig.heads)
+    tails = gnochi_to_blender(rig.tails)
     coll = context.collection or context.scene.collection
     view_layer = context.view_layer
     prev_active = view_layer.objects.active
@@ -457,7 +336,7 @@ def add_gnochi_body(context, name: str = BODY_NAME, location=(0.0, 0.0, 0.0),
     arm_obj.show_in_front = True
 
     if with_mesh:
-        verts = rt.gnochi_to_blender(b.rest_vertices()).astype(np.float32)
+        verts = gnochi_to_blender(b.rest_vertices()).astype(np.float32)
         faces = np.asarray(b.faces, dtype=np.int32)
         me = bpy.data.meshes.new(f"{name} mesh")
         me.vertices.add(len(verts))

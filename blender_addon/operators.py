@@ -13,7 +13,7 @@ import time
 from bpy.props import BoolProperty
 from bpy.types import Operator
 
-from . import bridge, session
+from . import bridge, controls, session
 
 _MODES = {"OBJECT", "POSE"}
 
@@ -96,19 +96,26 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             wm.progress_update(1)
             # 2. Generate
             cp = bridge.copilot()
-            reactions = cp.generate(pose_c, n=state.samples, seed=state.seed,
-                                    fix=state.fix_collisions, refine=state.exact_refine)
+            reactions = cp.generate(
+                pose_c,
+                n=state.samples,
+                seed=state.seed,
+                fix=state.fix_collisions,
+                refine=state.exact_refine,
+            )
             wm.progress_update(2)
             # 3. The reaction armature, created when missing
             if reaction is None:
-                reaction = bridge.add_gnochi_body(context, bridge.REACTION_NAME,
-                                                  color=bridge.REACTION_COLOR)
+                reaction = bridge.add_gnochi_body(
+                    context, bridge.REACTION_NAME, color=bridge.REACTION_COLOR
+                )
                 settings.reaction = reaction
             settings.conditioning = cond
             wm.progress_update(3)
             # 4. Candidates, and the first one on the reaction (measured a moment later)
-            session.store_candidates(state, pose_c, reactions, cond.name, reaction.name,
-                                     r_c.scale, state.exact_refine)
+            session.store_candidates(
+                state, pose_c, reactions, cond.name, reaction.name, r_c.scale, state.exact_refine
+            )
             session.show_candidate(context, state, 0)
             wm.progress_update(4)
         except (ValueError, FileNotFoundError) as e:
@@ -118,7 +125,7 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             wm.progress_end()
         dt = time.perf_counter() - t0
         state.status = f"{len(reactions)} candidates in {dt:.2f} s"
-        warning = bridge.write_warning(reaction)
+        warning = controls.write_warning(reaction)
         if warning:
             state.status += f". {warning}"
             self.report({"WARNING"}, warning)
@@ -205,8 +212,10 @@ class GNOCHI_OT_measure_candidates(_GnochiOperator, Operator):
         finally:
             wm.progress_end()
         if missed:
-            self.report({"WARNING"}, f"{missed} refined candidates can no longer be measured: "
-                                     "generate again")
+            self.report(
+                {"WARNING"},
+                f"{missed} refined candidates can no longer be measured: generate again",
+            )
         return {"FINISHED"}
 
 
@@ -224,8 +233,9 @@ class GNOCHI_OT_add_body(_GnochiOperator, Operator):
 
     def execute(self, context):
         try:
-            obj = bridge.add_gnochi_body(context, bridge.BODY_NAME,
-                                         context.scene.cursor.location, self.with_mesh)
+            obj = bridge.add_gnochi_body(
+                context, bridge.BODY_NAME, context.scene.cursor.location, self.with_mesh
+            )
         except (ValueError, FileNotFoundError) as e:
             return self.cancel(e)
         for o in context.selected_objects:
@@ -236,5 +246,10 @@ class GNOCHI_OT_add_body(_GnochiOperator, Operator):
         return {"FINISHED"}
 
 
-classes = (GNOCHI_OT_generate_reaction, GNOCHI_OT_keyframe_reaction, GNOCHI_OT_swap_roles,
-           GNOCHI_OT_measure_candidates, GNOCHI_OT_add_body)
+classes = (
+    GNOCHI_OT_generate_reaction,
+    GNOCHI_OT_keyframe_reaction,
+    GNOCHI_OT_swap_roles,
+    GNOCHI_OT_measure_candidates,
+    GNOCHI_OT_add_body,
+)

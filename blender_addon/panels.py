@@ -28,8 +28,10 @@ def _rig_status(layout, obj, what: str) -> None:
         return
     box = layout.box()
     box.alert = True
-    box.label(text=f"{what}: bones missing" if preset is None else f"{what}: cannot be posed",
-              icon="ERROR")
+    box.label(
+        text=f"{what}: bones missing" if preset is None else f"{what}: cannot be posed",
+        icon="ERROR",
+    )
     col = box.column(align=True)
     for line in _wrap(error, 48):
         col.label(text=line)
@@ -58,8 +60,10 @@ class GNOCHI_PT_main(_Sidebar, Panel):
         col = layout.column()
         col.prop(settings, "conditioning")
         if settings.conditioning is None:
-            col.label(text=f"Active: {cond.name}" if cond else "No armature selected",
-                      icon="ARMATURE_DATA" if cond else "INFO")
+            col.label(
+                text=f"Active: {cond.name}" if cond else "No armature selected",
+                icon="ARMATURE_DATA" if cond else "INFO",
+            )
         _rig_status(col, cond, "Conditioning")
         col.prop(settings, "reaction")
         if settings.reaction is None:
@@ -88,8 +92,7 @@ class GNOCHI_PT_main(_Sidebar, Panel):
 class GNOCHI_UL_candidates(UIList):
     bl_idname = "GNOCHI_UL_candidates"
 
-    def draw_item(self, context, layout, data, item, icon, active_data, active_propname,
-                  index=0):
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
         row = layout.row(align=True)
         if not item.measured:
             row.label(text=f"#{item.index}", icon="TIME")
@@ -112,8 +115,9 @@ class GNOCHI_PT_candidates(_Sidebar, Panel):
     def draw(self, context):
         layout = self.layout
         session = context.window_manager.gnochi
-        layout.template_list("GNOCHI_UL_candidates", "", session, "candidates", session,
-                             "active_candidate", rows=3)
+        layout.template_list(
+            "GNOCHI_UL_candidates", "", session, "candidates", session, "active_candidate", rows=3
+        )
         layout.operator("gnochi.measure_candidates", icon="DRIVER_DISTANCE")
         box = layout.box()
         box.label(text="Latent interpolation")

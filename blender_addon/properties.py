@@ -20,7 +20,7 @@ from bpy.props import (
 )
 from bpy.types import PropertyGroup
 
-from gnochi_core.data.bone_maps import PRESET_DESCRIPTIONS, PRESETS
+from gnochi_core.rig.bone_maps import PRESET_DESCRIPTIONS, PRESETS
 
 from . import session
 
@@ -42,11 +42,15 @@ class GNOCHI_PG_rig(PropertyGroup):
     """Per-armature settings: which bone-map preset drives it."""
 
     bone_map: EnumProperty(
-        name="Bone map", items=_PRESET_ITEMS, default="AUTO",
+        name="Bone map",
+        items=_PRESET_ITEMS,
+        default="AUTO",
         description="Bone-map preset that ties this rig's bones to SMPL's 24 joints",
     )
     is_gnochi_body: BoolProperty(
-        name="GNOCHI body", default=False, options={"HIDDEN"},
+        name="GNOCHI body",
+        default=False,
+        options={"HIDDEN"},
         description="Created by Add GNOCHI body (SMPL joint names)",
     )
 
@@ -55,12 +59,16 @@ class GNOCHI_PG_scene(PropertyGroup):
     """The two roles of this scene."""
 
     conditioning: PointerProperty(
-        type=bpy.types.Object, poll=_is_armature, name="Conditioning",
+        type=bpy.types.Object,
+        poll=_is_armature,
+        name="Conditioning",
         description="The posed character GNOCHI reacts to (never modified). Empty: the active "
-                    "armature",
+        "armature",
     )
     reaction: PointerProperty(
-        type=bpy.types.Object, poll=_is_armature, name="Reaction",
+        type=bpy.types.Object,
+        poll=_is_armature,
+        name="Reaction",
         description="The armature GNOCHI poses. Empty: a GNOCHI body is created on Generate",
     )
 
@@ -88,22 +96,41 @@ def _on_blend_t(self, context):
 class GNOCHI_PG_session(PropertyGroup):
     """Transient UI state: generation settings, candidates, latent slider and readout."""
 
-    samples: IntProperty(name="Samples", default=4, min=1, soft_max=16, max=64,
-                         description="How many reactions to propose")
+    samples: IntProperty(
+        name="Samples",
+        default=4,
+        min=1,
+        soft_max=16,
+        max=64,
+        description="How many reactions to propose",
+    )
     seed: IntProperty(name="Seed", default=0, min=0, description="Seed of the latent samples")
-    fix_collisions: BoolProperty(name="Fix collisions", default=True,
-                                 description="CapFix: the learned capsule-based collision fix")
-    exact_refine: BoolProperty(name="Exact refine", default=False,
-                               description="Refine with the exact SDF resolver (slower)")
+    fix_collisions: BoolProperty(
+        name="Fix collisions",
+        default=True,
+        description="CapFix: the learned capsule-based collision fix",
+    )
+    exact_refine: BoolProperty(
+        name="Exact refine",
+        default=False,
+        description="Refine with the exact SDF resolver (slower)",
+    )
     candidates: CollectionProperty(type=GNOCHI_PG_candidate)
-    active_candidate: IntProperty(name="Candidate", default=0, min=0,
-                                  update=_on_active_candidate)
-    candidate_a: IntProperty(name="A", default=0, min=0, update=_on_blend_t,
-                             description="Candidate at t = 0")
-    candidate_b: IntProperty(name="B", default=1, min=0, update=_on_blend_t,
-                             description="Candidate at t = 1")
+    active_candidate: IntProperty(name="Candidate", default=0, min=0, update=_on_active_candidate)
+    candidate_a: IntProperty(
+        name="A", default=0, min=0, update=_on_blend_t, description="Candidate at t = 0"
+    )
+    candidate_b: IntProperty(
+        name="B", default=1, min=0, update=_on_blend_t, description="Candidate at t = 1"
+    )
     blend_t: FloatProperty(
-        name="t", default=0.0, min=0.0, max=1.0, step=1, precision=3, subtype="FACTOR",
+        name="t",
+        default=0.0,
+        min=0.0,
+        max=1.0,
+        step=1,
+        precision=3,
+        subtype="FACTOR",
         update=_on_blend_t,
         description="Latent interpolation between candidates A and B; re-poses the reaction live",
     )

@@ -19,13 +19,12 @@ import time
 import bpy
 import numpy as np
 
-from gnochi_core.data.posefile import Pose
+from gnochi_core.pose import Pose
 
 from . import bridge
 
 DEBOUNCE_S = 0.3
-_state: dict = {"generation": 0, "reactions": [], "shown": None, "changed": 0.0,
-                "updating": False}
+_state: dict = {"generation": 0, "reactions": [], "shown": None, "changed": 0.0, "updating": False}
 
 
 # ------------------------------------------------------------------------ packing
@@ -48,8 +47,15 @@ def unpack_pose(s: str) -> Pose:
 
 
 # ------------------------------------------------------------------------ candidates
-def store_candidates(session, pose_c: Pose, reactions, cond_name: str, reaction_name: str,
-                     ground_scale: float, refined: bool) -> None:
+def store_candidates(
+    session,
+    pose_c: Pose,
+    reactions,
+    cond_name: str,
+    reaction_name: str,
+    ground_scale: float,
+    refined: bool,
+) -> None:
     """Fill the candidate list from Copilot reactions (not yet measured)."""
     _state["generation"] += 1
     _state["reactions"] = list(reactions)
@@ -85,8 +91,12 @@ def _reaction(session, i: int):
     c = session.candidates[i]
     if c.refined:
         return None
-    return bridge.copilot().decode(unpack_pose(session.pose_c_hex), unpack(c.z_hex, (-1,)),
-                                   fix=session.fix_collisions, refine=False)
+    return bridge.copilot().decode(
+        unpack_pose(session.pose_c_hex),
+        unpack(c.z_hex, (-1,)),
+        fix=session.fix_collisions,
+        refine=False,
+    )
 
 
 def measure_candidate(session, i: int) -> bool:
@@ -167,8 +177,9 @@ def on_blend_changed(session, context) -> None:
         z = cp.interpolate(unpack(a.z_hex, (-1,)), unpack(b.z_hex, (-1,)), t)
         fix = bool(session.fix_collisions)
         aa, transl = cp.decode_poses(unpack_pose(session.pose_c_hex), z, fix=fix)  # fast path
-        bridge.write_pose(context.scene.gnochi.reaction, Pose(aa[0], transl[0]),
-                          ground_scale=session.ground_scale)
+        bridge.write_pose(
+            context.scene.gnochi.reaction, Pose(aa[0], transl[0]), ground_scale=session.ground_scale
+        )
     except (ValueError, FileNotFoundError) as e:
         session.status = str(e)
         return

@@ -16,7 +16,9 @@ from gnochi_core.collision.capsules import fit_capsules
 DEFAULT_OUT = Path(__file__).resolve().parents[1] / "gnochi_core" / "assets" / "open_body.npz"
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")

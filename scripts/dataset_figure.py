@@ -22,17 +22,17 @@ import numpy as np
 
 from gnochi_core.body.model import Body
 from gnochi_core.body.registry import load_body_data
-from gnochi_core.data.augment import (
+from gnochi_core.dataset.augment import (
     apply_noise,
     check_contact,
     load_noise_table,
     noise_axis_angle,
     screen_exact,
 )
-from gnochi_core.data.build import default_stages
-from gnochi_core.data.dataset_io import load_dataset
-from gnochi_core.data.posefile import Pose
-from gnochi_core.data.presets import BuildConfig
+from gnochi_core.dataset.plan import default_stages
+from gnochi_core.dataset.presets import BuildConfig
+from gnochi_core.io.dataset_folder import load_dataset
+from gnochi_core.pose import Pose
 from gnochi_core.render import GREEN, PURPLE
 from gnochi_core.render.grid import render_grid
 from gnochi_core.render.png import write_png
@@ -58,15 +58,20 @@ def main(argv=None) -> int:
     groups = [ds.manifest["groups"][g] for g in ds.group_names]
     scenes, labels, rows = [], [], []
     for arch in [a.strip() for a in args.archetypes.split(",") if a.strip()]:
-        idx = [i for i in np.flatnonzero(variant == 0) if groups[ds["group"][i]].get("archetype") == arch]
+        idx = [
+            i
+            for i in np.flatnonzero(variant == 0)
+            if groups[ds["group"][i]].get("archetype") == arch
+        ]
         if not idx:
             print(f"no base pair of archetype {arch!r} in {args.data}; skipped", file=sys.stderr)
             continue
         base = ds.pair(int(idx[0]))
         for seed in range(args.tries):
             rng = np.random.default_rng([seed, int(idx[0])])
-            noisy = apply_noise(np.stack([base.a.axis_angle, base.b.axis_angle]),
-                                noise_axis_angle(rng, table, (2,)))  # fmt: skip
+            noisy = apply_noise(
+                np.stack([base.a.axis_angle, base.b.axis_angle]), noise_axis_angle(rng, table, (2,))
+            )
             if stages.project is not None:
                 noisy = np.stack([stages.project(p) for p in noisy])
             a, b = Pose(noisy[0], base.a.transl), Pose(noisy[1], base.b.transl)
@@ -75,19 +80,33 @@ def main(argv=None) -> int:
                 break
         a2, b2, info = stages.resolve(body, a, b) if scr["inter_cm3"] > 0 else (a, b, {"steps": 0})
         after = check_contact(body, a2, b2)
-        row = {"archetype": arch, "base_index": int(idx[0]), "noise_seed": seed,
-               "inter_base_cm3": float(ds["inter_cm3"][idx[0]]),
-               "inter_augmented_cm3": float(scr["inter_cm3"]),
-               "inter_resolved_cm3": float(after["inter_cm3"]),
-               "min_distance_resolved_cm": 100 * float(after["min_distance_m"]),
-               "resolver_steps": int(info.get("steps", 0))}  # fmt: skip
+        row = {
+            "archetype": arch,
+            "base_index": int(idx[0]),
+            "noise_seed": seed,
+            "inter_base_cm3": float(ds["inter_cm3"][idx[0]]),
+            "inter_augmented_cm3": float(scr["inter_cm3"]),
+            "inter_resolved_cm3": float(after["inter_cm3"]),
+            "min_distance_resolved_cm": 100 * float(after["min_distance_m"]),
+            "resolver_steps": int(info.get("steps", 0)),
+        }
         rows.append(row)
         print(json.dumps(row))
-        for pa, pb, lab in ((base.a, base.b, f"{arch} BASE {row['inter_base_cm3']:.0f} CM3"),
-                            (a, b, f"NOISY S{seed} {row['inter_augmented_cm3']:.0f} CM3"),
-                            (a2, b2, f"RESOLVED {row['inter_resolved_cm3']:.1f} CM3")):
-            scenes.append([{"vertices": body.forward(p.axis_angle, p.transl).vertices,
-                            "faces": body.faces, "color": c} for p, c in ((pa, PURPLE), (pb, GREEN))])
+        for pa, pb, lab in (
+            (base.a, base.b, f"{arch} BASE {row['inter_base_cm3']:.0f} CM3"),
+            (a, b, f"NOISY S{seed} {row['inter_augmented_cm3']:.0f} CM3"),
+            (a2, b2, f"RESOLVED {row['inter_resolved_cm3']:.1f} CM3"),
+        ):
+            scenes.append(
+                [
+                    {
+                        "vertices": body.forward(p.axis_angle, p.transl).vertices,
+                        "faces": body.faces,
+                        "color": c,
+                    }
+                    for p, c in ((pa, PURPLE), (pb, GREEN))
+                ]
+            )
             labels.append(lab.upper().replace("_", " "))
     if not scenes:
         raise SystemExit("no rows: none of the archetypes is in the dataset")
@@ -101,6 +120,9 @@ def main(argv=None) -> int:
 if __name__ == "__main__":
     try:
         raise SystemExit(main())
-    except (FileNotFoundError, ValueError) as e:  # a wrong --data or archetype: say so, no traceback
+    except (
+        FileNotFoundError,
+        ValueError,
+    ) as e:  # a wrong --data or archetype: say so, no traceback
         print(f"dataset_figure: error: {e}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -38,23 +38,28 @@ def per_archetype(folder: Path) -> dict:
 def summary_table(folder: Path) -> str:
     s = json.loads((folder / "manifest.json").read_text())["summary"]
     ib, ia = s["inter_before_cm3"], s["inter_after_cm3"]
-    return "\n".join([
-        "| pairs | train / test pairs | groups train / test | wall time | kept | contact | "
-        "Inter before → after resolve (mean) | CPU s (synth, check, resolve) |",
-        "|---:|---:|---:|---:|---:|---:|---|---|",
-        f"| **{s['pairs']:,}** | {s['train_pairs']:,} / {s['test_pairs']:,} | "
-        f"{s['train_groups']} / {s['test_groups']} | **{s['wall_seconds'] / 60:.1f} min** "
-        f"({s['wall_seconds']:,.0f} s) | {s['kept_rate']:.1%} of {s['attempted']:,} | "
-        f"{s['contact_rate']:.0%} | {ib['mean']:.1f} → {ia['mean']:.2f} cm³ "
-        f"({ib['positive_rate']:.0%} → {ia['positive_rate']:.1%} of items intersecting) | "
-        + ", ".join(f"{s['stage_cpu_seconds'][k]:,.0f}" for k in STAGES) + " |",
-    ])
+    return "\n".join(
+        [
+            "| pairs | train / test pairs | groups train / test | wall time | kept | contact | "
+            "Inter before → after resolve (mean) | CPU s (synth, check, resolve) |",
+            "|---:|---:|---:|---:|---:|---:|---|---|",
+            f"| **{s['pairs']:,}** | {s['train_pairs']:,} / {s['test_pairs']:,} | "
+            f"{s['train_groups']} / {s['test_groups']} | **{s['wall_seconds'] / 60:.1f} min** "
+            f"({s['wall_seconds']:,.0f} s) | {s['kept_rate']:.1%} of {s['attempted']:,} | "
+            f"{s['contact_rate']:.0%} | {ib['mean']:.1f} → {ia['mean']:.2f} cm³ "
+            f"({ib['positive_rate']:.0%} → {ia['positive_rate']:.1%} of items intersecting) | "
+            + ", ".join(f"{s['stage_cpu_seconds'][k]:,.0f}" for k in STAGES)
+            + " |",
+        ]
+    )
 
 
 def archetype_table(rows: dict) -> str:
-    out = ["| archetype | groups | items | kept | kept % | resolved | no contact | intersecting | "
-           "CPU s / item (synth, check, resolve) |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    out = [
+        "| archetype | groups | items | kept | kept % | resolved | no contact | intersecting | "
+        "CPU s / item (synth, check, resolve) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+    ]
     total: dict = defaultdict(float)
     for arch, r in list(rows.items()) + [("**all**", None)]:
         r = r or total
@@ -62,9 +67,12 @@ def archetype_table(rows: dict) -> str:
             for k, v in r.items():
                 total[k] += v
         n = r["items"]
-        out.append(f"| {arch} | {r['groups']:.0f} | {n:.0f} | {r['kept']:.0f} | {r['kept'] / n:.0%} | "
-                   f"{r['resolved']:.0f} | {r['no_contact']:.0f} | {r['intersecting']:.0f} | "
-                   + ", ".join(f"{r[k] / n:.3f}" for k in STAGES) + " |")
+        out.append(
+            f"| {arch} | {r['groups']:.0f} | {n:.0f} | {r['kept']:.0f} | {r['kept'] / n:.0%} | "
+            f"{r['resolved']:.0f} | {r['no_contact']:.0f} | {r['intersecting']:.0f} | "
+            + ", ".join(f"{r[k] / n:.3f}" for k in STAGES)
+            + " |"
+        )
     return "\n".join(out)
 
 

@@ -13,7 +13,8 @@ from gnochi_core.body.model import Body
 from gnochi_core.body.registry import load_body_data
 from gnochi_core.body.rotations import matrix_to_axis_angle, rotation_between_vectors
 from gnochi_core.body.skeleton import JOINT_INDEX, PARENTS
-from gnochi_core.data.posefile import Pose, write_pose
+from gnochi_core.io.posefile import write_pose
+from gnochi_core.pose import Pose
 
 OUT = Path(__file__).resolve().parents[1] / "gnochi_core" / "assets" / "poses"
 
@@ -27,7 +28,10 @@ def mirror(segs):
 POSES = {
     "standing": {"left": DOWN_L, "right": mirror(DOWN_L)},
     "reach_forward": {"left": DOWN_L, "right": ((-0.12, 0.0, 1.0), (-0.1, 0.05, 1.0))},
-    "hug_open": {"left": ((0.75, -0.15, 0.65), (-0.05, 0.0, 1.0)), "right": mirror(((0.75, -0.15, 0.65), (-0.05, 0.0, 1.0)))},
+    "hug_open": {
+        "left": ((0.75, -0.15, 0.65), (-0.05, 0.0, 1.0)),
+        "right": mirror(((0.75, -0.15, 0.65), (-0.05, 0.0, 1.0))),
+    },
     "dance_frame": {
         "left": ((0.85, -0.35, 0.3), (0.15, 0.95, 0.25)),
         "right": ((-0.45, -0.35, 0.85), (0.6, 0.0, 0.8)),
@@ -36,7 +40,10 @@ POSES = {
     "high_five": {"left": DOWN_L, "right": ((-0.55, 0.55, 0.6), (-0.15, 0.95, 0.3))},
     "handshake": {"left": DOWN_L, "right": ((-0.15, -0.8, 0.5), (0.1, -0.15, 1.0))},
     "hand_on_shoulder": {"left": DOWN_L, "right": ((-0.05, 0.15, 1.0), (0.35, 0.1, 0.95))},
-    "arms_crossed_back": {"left": ((0.3, -0.9, -0.3), (-0.6, -0.2, -0.5)), "right": mirror(((0.3, -0.9, -0.3), (-0.6, -0.2, -0.5)))},
+    "arms_crossed_back": {
+        "left": ((0.3, -0.9, -0.3), (-0.6, -0.2, -0.5)),
+        "right": mirror(((0.3, -0.9, -0.3), (-0.6, -0.2, -0.5))),
+    },
 }
 
 
@@ -51,7 +58,9 @@ def arm_rotations(joints, side, segs):
         rest = joints[jb] - joints[ja]
         d = parent_world @ rest
         t = np.asarray(tgt, float)
-        world = rotation_between_vectors(d / np.linalg.norm(d), t / np.linalg.norm(t)) @ parent_world
+        world = (
+            rotation_between_vectors(d / np.linalg.norm(d), t / np.linalg.norm(t)) @ parent_world
+        )
         out[ja] = parent_world.T @ world
         parent_world = world
     return out

@@ -25,11 +25,11 @@ import numpy as np
 
 
 def run(data: str, part: int, parts: int, samples: int, out: Path) -> None:
-    from gnochi_core.collision.metrics import check_pair
-    from gnochi_core.copilot import Copilot
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.copilot.copilot import Copilot
     from gnochi_core.models.evaluate import EvalConfig, conditioning_pose, id_inputs
-    from gnochi_core.models.train_data import load_split
+    from gnochi_core.models.train.data import load_split
+    from gnochi_core.pose import Pose
 
     cfg = EvalConfig()
     cp = Copilot.default()
@@ -45,11 +45,21 @@ def run(data: str, part: int, parts: int, samples: int, out: Path) -> None:
         per = (time.time() - t1) / len(ref)  # decode + refine, per sample (the pose's mean)
         for a, b in zip(raw, ref):
             ca, cb = check_pair(cp.body, pc, a.pose), check_pair(cp.body, pc, b.pose)
-            rows.append({"pose": int(i), "inter_before": ca["inter_cm3"], "contact_before": bool(ca["contact"]),
-                         "inter_after": cb["inter_cm3"], "contact_after": bool(cb["contact"]),
-                         "dist_after": cb["min_distance_m"], "steps": b.info.get("refine_steps"),
-                         "stage": b.info.get("refine_stage"), "backstop_m": b.info.get("refine_backstop_m"),
-                         "inter_refine": b.info.get("refine_inter_cm3"), "refine_s": per})
+            rows.append(
+                {
+                    "pose": int(i),
+                    "inter_before": ca["inter_cm3"],
+                    "contact_before": bool(ca["contact"]),
+                    "inter_after": cb["inter_cm3"],
+                    "contact_after": bool(cb["contact"]),
+                    "dist_after": cb["min_distance_m"],
+                    "steps": b.info.get("refine_steps"),
+                    "stage": b.info.get("refine_stage"),
+                    "backstop_m": b.info.get("refine_backstop_m"),
+                    "inter_refine": b.info.get("refine_inter_cm3"),
+                    "refine_s": per,
+                }
+            )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"rows": rows, "seconds": time.time() - t0}))
     print(f"part {part}: {len(rows)} samples in {time.time() - t0:.0f} s -> {out}")
@@ -61,9 +71,11 @@ def summary(files: list[Path]) -> None:
     cb, ca = (np.array([r[k] for r in rows]) for k in ("contact_before", "contact_after"))
     st = np.array([r["steps"] for r in rows])
     print(f"{len(rows)} samples. (d): Inter {ib.mean():.1f} cm³, contact {cb.mean():.1%}")
-    print(f"(d) + refine: Inter {ia.mean():.2f} cm³ (max {ia.max():.1f}), <= 1 cm³ {(ia <= 1).mean():.1%}, "
-          f"contact {ca.mean():.1%}, kept {ca[cb].mean():.1%} ({ca[cb].sum()}/{cb.sum()}), "
-          f"steps median {np.median(st):.0f} max {st.max()}")
+    print(
+        f"(d) + refine: Inter {ia.mean():.2f} cm³ (max {ia.max():.1f}), <= 1 cm³ {(ia <= 1).mean():.1%}, "
+        f"contact {ca.mean():.1%}, kept {ca[cb].mean():.1%} ({ca[cb].sum()}/{cb.sum()}), "
+        f"steps median {np.median(st):.0f} max {st.max()}"
+    )
     if all("stage" in r for r in rows):  # files written since the backstop
         stages = Counter(r["stage"] for r in rows)
         moved = np.array([r["backstop_m"] for r in rows if r["backstop_m"] > 0])
@@ -71,9 +83,13 @@ def summary(files: list[Path]) -> None:
         agree = np.mean([r["inter_refine"] == r["inter_after"] for r in rows])
         print("stages: " + ", ".join(f"{k} {v}" for k, v in stages.most_common()))
         if len(moved):
-            print(f"rigid moves: {len(moved)}, median {np.median(moved) * 100:.1f} cm, max {moved.max() * 100:.1f} cm")
-        print(f"decode + refine: {sec.mean():.2f} s per sample (pose means: max {sec.max():.2f} s); "
-              f"refine's own Inter = the exact check's for {agree:.1%}")
+            print(
+                f"rigid moves: {len(moved)}, median {np.median(moved) * 100:.1f} cm, max {moved.max() * 100:.1f} cm"
+            )
+        print(
+            f"decode + refine: {sec.mean():.2f} s per sample (pose means: max {sec.max():.2f} s); "
+            f"refine's own Inter = the exact check's for {agree:.1%}"
+        )
 
 
 def main() -> None:

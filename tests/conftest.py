@@ -14,13 +14,22 @@ OPEN_BODY = Path(__file__).resolve().parents[1] / "gnochi_core" / "assets" / "op
 
 # An SMPL-like T-pose (metres, Y up, faces +Z, left = +X, feet on y = 0); right = mirrored left.
 _LEFT_AND_MID = {
-    "pelvis": (0.0, 0.93, 0.0), "left_hip": (0.06, 0.84, 0.0), "spine1": (0.0, 1.04, -0.01),
-    "left_knee": (0.10, 0.47, 0.0), "spine2": (0.0, 1.17, 0.0), "left_ankle": (0.09, 0.07, -0.03),
-    "spine3": (0.0, 1.23, 0.01), "left_foot": (0.11, 0.02, 0.09), "neck": (0.0, 1.45, -0.02),
-    "left_collar": (0.08, 1.36, -0.01), "head": (0.0, 1.52, 0.03),
-    "left_shoulder": (0.19, 1.38, -0.02), "left_elbow": (0.45, 1.38, -0.03),
-    "left_wrist": (0.71, 1.38, -0.02), "left_hand": (0.80, 1.38, -0.02),
-}  # fmt: skip
+    "pelvis": (0.0, 0.93, 0.0),
+    "left_hip": (0.06, 0.84, 0.0),
+    "spine1": (0.0, 1.04, -0.01),
+    "left_knee": (0.10, 0.47, 0.0),
+    "spine2": (0.0, 1.17, 0.0),
+    "left_ankle": (0.09, 0.07, -0.03),
+    "spine3": (0.0, 1.23, 0.01),
+    "left_foot": (0.11, 0.02, 0.09),
+    "neck": (0.0, 1.45, -0.02),
+    "left_collar": (0.08, 1.36, -0.01),
+    "head": (0.0, 1.52, 0.03),
+    "left_shoulder": (0.19, 1.38, -0.02),
+    "left_elbow": (0.45, 1.38, -0.03),
+    "left_wrist": (0.71, 1.38, -0.02),
+    "left_hand": (0.80, 1.38, -0.02),
+}
 
 
 def toy_joints() -> np.ndarray:
@@ -30,7 +39,7 @@ def toy_joints() -> np.ndarray:
     out = np.zeros((NUM_JOINTS, 3))
     for i, name in enumerate(JOINT_NAMES):
         if name.startswith("right_"):
-            x, y, z = _LEFT_AND_MID["left_" + name[len("right_"):]]
+            x, y, z = _LEFT_AND_MID["left_" + name[len("right_") :]]
             out[i] = (-x, y, z)
         else:
             out[i] = _LEFT_AND_MID[name]
@@ -57,8 +66,9 @@ def make_toy_body(per_joint: int = 12, seed: int = 0) -> BodyData:
     # Faces: a strip of triangles inside each cloud.
     faces = [
         (j * per_joint + i, j * per_joint + i + 1, j * per_joint + i + 2)
-        for j in range(NUM_JOINTS) for i in range(per_joint - 2)
-    ]  # fmt: skip
+        for j in range(NUM_JOINTS)
+        for i in range(per_joint - 2)
+    ]
     return BodyData(
         v_template=verts,
         faces=np.asarray(faces, dtype=np.int64),
@@ -96,6 +106,6 @@ def open_body(open_body_data):
 @pytest.fixture(scope="session")
 def open_body_model(open_body):
     """The resolver's `BodyModel` of the open body."""
-    from gnochi_core.collision.resolver_body import BodyModel
+    from gnochi_core.collision.resolver.body import BodyModel
 
     return BodyModel(open_body)

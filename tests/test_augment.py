@@ -1,4 +1,4 @@
-"""Per-joint augmentation noise (paper §3.1), its composition, projection and the item pipeline."""
+"""Per-joint augmentation noise (paper 3.1), its composition, projection and the item pipeline."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from scipy import stats
 
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.body.skeleton import JOINT_INDEX, NUM_JOINTS
-from gnochi_core.data.augment import (
+from gnochi_core.dataset.augment import (
     NOISE_TABLE_PATH,
     FilterConfig,
     NoiseTable,
@@ -23,7 +23,7 @@ from gnochi_core.data.augment import (
     project_limits,
     sample_noise,
 )
-from gnochi_core.data.posefile import Pose
+from gnochi_core.pose import Pose
 
 KNEES = [JOINT_INDEX["left_knee"], JOINT_INDEX["right_knee"]]
 ELBOWS = [JOINT_INDEX["left_elbow"], JOINT_INDEX["right_elbow"]]
@@ -46,7 +46,9 @@ def test_shipped_table_shape_and_semantics(table):
         assert np.all(table.weights[JOINT_INDEX[name]] > 0), name  # all three axes
     assert table.max_angle[0] == 0  # the global orientation stays the base pair's
     with pytest.raises(ValueError, match="unknown joints"):
-        NoiseTable.from_dict({"format": "gnochi-augment-noise/1", "joints": {"knee": {"w": [1, 0, 0], "max_deg": 5}}})
+        NoiseTable.from_dict(
+            {"format": "gnochi-augment-noise/1", "joints": {"knee": {"w": [1, 0, 0], "max_deg": 5}}}
+        )
 
 
 def test_knee_noise_is_hinge_only(table):
@@ -62,7 +64,9 @@ def test_knee_noise_is_hinge_only(table):
     pose = np.zeros((5000, 24, 3))
     pose[:, KNEES, 0] = rng.uniform(0.0, 2.0, size=(5000, 2))
     out = apply_noise(pose, axes * angles[..., None])
-    rel = matrix_to_axis_angle(np.swapaxes(axis_angle_to_matrix(pose), -1, -2) @ axis_angle_to_matrix(out))
+    rel = matrix_to_axis_angle(
+        np.swapaxes(axis_angle_to_matrix(pose), -1, -2) @ axis_angle_to_matrix(out)
+    )
     np.testing.assert_allclose(rel[:, KNEES, 1:], 0.0, atol=1e-12)
     np.testing.assert_allclose(np.abs(rel[:, KNEES, 0]), np.abs(angles[:, KNEES]), atol=1e-12)
 
@@ -193,7 +197,9 @@ def test_augment_item_stages(table):
     assert r.reason == "no_contact" and r.a is None
     r = augment_item(None, *_pair(0.3), None, table, Stages(_fake_check, None, None, None))
     assert r.reason == "intersecting"
-    r = augment_item(None, *_pair(0.3), None, table, Stages(_fake_check, _failing_resolve, None, None))
+    r = augment_item(
+        None, *_pair(0.3), None, table, Stages(_fake_check, _failing_resolve, None, None)
+    )
     assert r.reason == "resolve_failed"
     assert set(r.seconds) == {"perturb", "check", "resolve"}
 
@@ -206,7 +212,10 @@ def test_filter_thresholds():
     assert f.reason({"inter_cm3": 1.01, "min_distance_m": -0.002}) == "intersecting"
     assert f.reason({"inter_cm3": float("nan"), "min_distance_m": 0.0}) == "intersecting"
     g = FilterConfig(max_self_inter_cm3=2.0)
-    assert g.reason({"inter_cm3": 0.0, "min_distance_m": 0.0, "self_inter_cm3": 3.0}) == "self_intersecting"
+    assert (
+        g.reason({"inter_cm3": 0.0, "min_distance_m": 0.0, "self_inter_cm3": 3.0})
+        == "self_intersecting"
+    )
 
 
 def test_noise_table_round_trip(table, tmp_path):
@@ -222,8 +231,8 @@ def test_noise_table_round_trip(table, tmp_path):
 def test_gap_lower_bound_is_sound(open_body_data):
     """The screen never calls a pair 'apart' that the exact check finds within 1 cm."""
     from gnochi_core.body.model import Body
-    from gnochi_core.collision.volume import min_surface_distance
-    from gnochi_core.data.augment import surface_gap_lower_bound
+    from gnochi_core.collision.metrics.distance import min_surface_distance
+    from gnochi_core.dataset.augment import surface_gap_lower_bound
 
     body = Body(open_body_data)
     rng = np.random.default_rng(5)

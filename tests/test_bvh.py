@@ -1,4 +1,5 @@
-"""BVH parse / write / import, and two-person BVH takes as pairs (gnochi_core.data)."""
+"""BVH parse / write / import (gnochi_core.io.bvh, io.bvh_write), and two-person BVH takes as
+pairs (gnochi_core.dataset.bvh_pairs)."""
 
 from __future__ import annotations
 
@@ -9,36 +10,28 @@ from numpy_only import run_numpy_only
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import axis_angle_to_matrix
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES
-from gnochi_core.data.bone_maps import detect_bone_map
-from gnochi_core.data.bvh import (
-    Bvh,
-    bvh_from_pose,
-    bvh_from_smpl,
-    bvh_to_rig,
-    euler_to_matrix,
-    format_bvh,
-    matrix_to_euler,
-    parse_bvh,
-    read_bvh,
-    write_bvh,
-)
-from gnochi_core.data.bvh_pairs import (
+from gnochi_core.dataset.bvh_pairs import (
     import_bvh,
     import_bvh_pair,
     import_bvh_pair_to_dir,
     nearest_vertex_distance,
 )
-from gnochi_core.data.pairs_io import read_pairs_dir, write_pairs_dir
-from gnochi_core.data.posefile import Pair, Pose, read_pair
-from gnochi_core.data.retarget import (
-    Retargeter,
-    Rig,
-    basis_to_world,
-    gnochi_to_blender,
-    retarget_to_smpl,
-    smpl_pose_world,
-    smpl_rig,
+from gnochi_core.io.bvh import (
+    Bvh,
+    bvh_to_rig,
+    euler_to_matrix,
+    matrix_to_euler,
+    parse_bvh,
+    read_bvh,
 )
+from gnochi_core.io.bvh_write import bvh_from_pose, bvh_from_smpl, format_bvh, write_bvh
+from gnochi_core.io.pairs_folder import read_pairs_dir, write_pairs_dir
+from gnochi_core.io.posefile import read_pair
+from gnochi_core.pose import Pair, Pose
+from gnochi_core.rig.bone_maps import detect_bone_map
+from gnochi_core.rig.frames import gnochi_to_blender
+from gnochi_core.rig.retarget import Retargeter, retarget_to_smpl
+from gnochi_core.rig.skeleton import Rig, basis_to_world, smpl_pose_world, smpl_rig
 
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
@@ -121,7 +114,14 @@ def test_parse_tiny_bvh():
     bvh = parse_bvh(TINY)
     assert bvh.names == ("Hips", "Chest", "Arm", "Tail")
     assert list(bvh.parents) == [-1, 0, 1, 0]
-    assert bvh.channels[2] == ("Yrotation", "Xposition", "Zrotation", "Yposition", "Xrotation", "Zposition")
+    assert bvh.channels[2] == (
+        "Yrotation",
+        "Xposition",
+        "Zrotation",
+        "Yposition",
+        "Xrotation",
+        "Zposition",
+    )
     assert bvh.channels[3] == ()
     assert bvh.num_frames == 2 and bvh.frame_time == pytest.approx(0.0083333)
     np.testing.assert_allclose(bvh.end_sites[2], [4, 0, 0])
@@ -148,18 +148,25 @@ def _replace_line(text: str, lineno: int, new: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-@pytest.mark.parametrize("line, new, words", [
-    (1, "HIERARCY", ["line 1", "HIERARCHY"]),
-    (4, "  OFFSET 0 zero 0", ["line 4", "OFFSET y", "'zero'"]),
-    (5, "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Wrotation", ["line 5", "channel name", "Wrotation"]),
-    (6, "  JIONT Chest", ["line 6", "expected 'JOINT', 'End Site' or '}'", "JIONT"]),
-    (30, "Frames: many", ["line 30", "Frames: <whole number>"]),
-    (31, "Frame Tim: 0.1", ["line 31", "Frame Time:"]),
-    (32, "1 2 3 0 0 0 0 0 0 0 5 0 0 0", ["line 32", "frame 0 has 14 values", "15 channels"]),
-    (33, "1 2 3 90 0 0 0 0 nan? 0 5 0 0 0 0", ["line 33", "frame 1", "nan?"]),
-    (30, "Frames: 3", ["'Frames: 3' declares 3 frames, found 2"]),
-    (22, "    OFFSET 0 -1 -2 {", ["line 22"]),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "line, new, words",
+    [
+        (1, "HIERARCY", ["line 1", "HIERARCHY"]),
+        (4, "  OFFSET 0 zero 0", ["line 4", "OFFSET y", "'zero'"]),
+        (
+            5,
+            "  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Wrotation",
+            ["line 5", "channel name", "Wrotation"],
+        ),
+        (6, "  JIONT Chest", ["line 6", "expected 'JOINT', 'End Site' or '}'", "JIONT"]),
+        (30, "Frames: many", ["line 30", "Frames: <whole number>"]),
+        (31, "Frame Tim: 0.1", ["line 31", "Frame Time:"]),
+        (32, "1 2 3 0 0 0 0 0 0 0 5 0 0 0", ["line 32", "frame 0 has 14 values", "15 channels"]),
+        (33, "1 2 3 90 0 0 0 0 nan? 0 5 0 0 0 0", ["line 33", "frame 1", "nan?"]),
+        (30, "Frames: 3", ["'Frames: 3' declares 3 frames, found 2"]),
+        (22, "    OFFSET 0 -1 -2 {", ["line 22"]),
+    ],
+)
 def test_malformed_bvh_names_the_line(line, new, words):
     with pytest.raises(ValueError) as e:
         parse_bvh(_replace_line(TINY, line, new), source="take.bvh")
@@ -217,8 +224,14 @@ def test_export_our_poses_as_bvh(body, tmp_path):
     rng = np.random.default_rng(9)
     aa, transl = _random_pose(rng, n=3)
     bvh = bvh_from_smpl(aa, transl, body, frame_time=1 / 24)
-    assert set(bvh.names) == set(JOINT_NAMES) and bvh.channels[0][:3] == ("Xposition", "Yposition", "Zposition")
-    assert all(len(c) == 3 for c in bvh.channels[1:]) and len(bvh.end_sites) == 5  # head, feet, hands
+    assert set(bvh.names) == set(JOINT_NAMES) and bvh.channels[0][:3] == (
+        "Xposition",
+        "Yposition",
+        "Zposition",
+    )
+    assert (
+        all(len(c) == 3 for c in bvh.channels[1:]) and len(bvh.end_sites) == 5
+    )  # head, feet, hands
     write_bvh(tmp_path / "ours.bvh", bvh)
     aa2, t2, info = import_bvh(tmp_path / "ours.bvh", body, scale=1.0)
     assert info["preset"] == "smpl" and info["frame_time"] == pytest.approx(1 / 24)
@@ -252,17 +265,28 @@ def _cgspeed_like(body) -> str:
     Neck and LeftShoulder bones, as in the real files (T-pose, 1 unit = 1/0.056 m)."""
     Jt = {n: body.rest_joints()[i] / 0.056 for i, n in enumerate(JOINT_NAMES)}
     spec = [("Hips", None, Jt["pelvis"])]
-    spec += [("LowerBack", "Hips", Jt["pelvis"]), ("Spine", "LowerBack", Jt["spine2"]),
-             ("Spine1", "Spine", Jt["spine3"]), ("Neck", "Spine1", Jt["spine3"]),
-             ("Neck1", "Neck", Jt["neck"]), ("Head", "Neck1", Jt["head"])]
+    spec += [
+        ("LowerBack", "Hips", Jt["pelvis"]),
+        ("Spine", "LowerBack", Jt["spine2"]),
+        ("Spine1", "Spine", Jt["spine3"]),
+        ("Neck", "Spine1", Jt["spine3"]),
+        ("Neck1", "Neck", Jt["neck"]),
+        ("Head", "Neck1", Jt["head"]),
+    ]
     for s, side in (("L", "left"), ("R", "right")):
         S = "Left" if s == "L" else "Right"
-        spec += [(f"{s}HipJoint", "Hips", Jt["pelvis"]), (f"{S}UpLeg", f"{s}HipJoint", Jt[f"{side}_hip"]),
-                 (f"{S}Leg", f"{S}UpLeg", Jt[f"{side}_knee"]), (f"{S}Foot", f"{S}Leg", Jt[f"{side}_ankle"]),
-                 (f"{S}ToeBase", f"{S}Foot", Jt[f"{side}_foot"]), (f"{S}Shoulder", "Spine1", Jt["spine3"]),
-                 (f"{S}Arm", f"{S}Shoulder", Jt[f"{side}_shoulder"]),
-                 (f"{S}ForeArm", f"{S}Arm", Jt[f"{side}_elbow"]), (f"{S}Hand", f"{S}ForeArm", Jt[f"{side}_wrist"]),
-                 (f"{S}FingerBase", f"{S}Hand", Jt[f"{side}_hand"])]
+        spec += [
+            (f"{s}HipJoint", "Hips", Jt["pelvis"]),
+            (f"{S}UpLeg", f"{s}HipJoint", Jt[f"{side}_hip"]),
+            (f"{S}Leg", f"{S}UpLeg", Jt[f"{side}_knee"]),
+            (f"{S}Foot", f"{S}Leg", Jt[f"{side}_ankle"]),
+            (f"{S}ToeBase", f"{S}Foot", Jt[f"{side}_foot"]),
+            (f"{S}Shoulder", "Spine1", Jt["spine3"]),
+            (f"{S}Arm", f"{S}Shoulder", Jt[f"{side}_shoulder"]),
+            (f"{S}ForeArm", f"{S}Arm", Jt[f"{side}_elbow"]),
+            (f"{S}Hand", f"{S}ForeArm", Jt[f"{side}_wrist"]),
+            (f"{S}FingerBase", f"{S}Hand", Jt[f"{side}_hand"]),
+        ]
     names = [n for n, _, _ in spec]
     rig = Rig.from_heads(names, [p for _, p, _ in spec], np.array([h for _, _, h in spec]))
     rng = np.random.default_rng(3)
@@ -308,8 +332,14 @@ def test_two_bvh_files_in_one_frame_import_as_a_pair(body, tmp_path):
     assert len(pairs) == 8
     for k, p in enumerate(pairs):
         assert isinstance(p, Pair) and p.body == "open"
-        assert p.meta["source"] == "bvh" and p.meta["frame"] == k and p.meta["group"] == "take_a+take_b"
-        assert _rotdiff(p.a.axis_angle, aa_a[k]) <= 1e-6 and _rotdiff(p.b.axis_angle, aa_b[k]) <= 1e-6
+        assert (
+            p.meta["source"] == "bvh"
+            and p.meta["frame"] == k
+            and p.meta["group"] == "take_a+take_b"
+        )
+        assert (
+            _rotdiff(p.a.axis_angle, aa_a[k]) <= 1e-6 and _rotdiff(p.b.axis_angle, aa_b[k]) <= 1e-6
+        )
         np.testing.assert_allclose(p.a.transl, t_a[k], atol=1e-6)
         np.testing.assert_allclose(p.b.transl, t_b[k], atol=1e-6)
         np.testing.assert_allclose(p.b.transl - p.a.transl, t_b[k] - t_a[k], atol=1e-6)
@@ -324,7 +354,9 @@ def test_pair_contact_filter(body, tmp_path):
     pa, pb, (aa_a, t_a, aa_b, t_b) = _pair_take(body, tmp_path, z, rng)
     va = body.forward(aa_a, t_a).vertices
     vb = body.forward(aa_b, t_b).vertices
-    dist = np.array([np.sqrt(((va[k][:, None] - vb[k][None]) ** 2).sum(-1)).min() for k in range(len(z))])
+    dist = np.array(
+        [np.sqrt(((va[k][:, None] - vb[k][None]) ** 2).sum(-1)).min() for k in range(len(z))]
+    )
     thr = 0.02
     pairs = import_bvh_pair(pa, pb, body, contact_threshold=thr, subsample=1, exact=False)
     kept = [p.meta["frame"] for p in pairs]
@@ -334,8 +366,9 @@ def test_pair_contact_filter(body, tmp_path):
         assert p.meta["min_distance_m"] == pytest.approx(dist[p.meta["frame"]], abs=1e-6)
     # and the pairs folder: one gnochi-pair/1 JSON each plus the manifest
     out = tmp_path / "pairs"
-    manifest = import_bvh_pair_to_dir(pa, pb, out, body, contact_threshold=thr, subsample=1,
-                                      exact=False, take="18_01+19_01")
+    manifest = import_bvh_pair_to_dir(
+        pa, pb, out, body, contact_threshold=thr, subsample=1, exact=False, take="18_01+19_01"
+    )
     assert manifest["format"] == "gnochi-pairs/1" and manifest["count"] == len(kept)
     assert manifest["take"] == "18_01+19_01" and manifest["kept_frames"] == kept
     assert manifest["candidates"] == len(z) and manifest["presets"] == ["smpl", "smpl"]
@@ -351,7 +384,10 @@ def test_write_pairs_dir_replaces_old_files(tmp_path):
     pairs = [Pair(pose, Pose.rest(transl=(0, 0, i)), meta={"group": "g"}) for i in range(3)]
     write_pairs_dir(tmp_path, pairs, {"source": "test"})
     m = write_pairs_dir(tmp_path, pairs[:1], {"source": "test"})
-    assert m["files"] == ["pair-00000.json"] and sorted(p.name for p in tmp_path.glob("pair-*")) == m["files"]
+    assert (
+        m["files"] == ["pair-00000.json"]
+        and sorted(p.name for p in tmp_path.glob("pair-*")) == m["files"]
+    )
     with pytest.raises(ValueError, match="not a Pair"):
         write_pairs_dir(tmp_path, [pose])
     with pytest.raises(FileNotFoundError, match="manifest"):
@@ -363,16 +399,22 @@ def test_nearest_vertex_distance_agrees():
     a = rng.normal(size=(700, 3)) * 0.2
     b = rng.normal(size=(500, 3)) * 0.2 + [0.5, 0, 0]
     brute = float(np.sqrt(((a[:, None] - b[None]) ** 2).sum(-1)).min())
-    assert nearest_vertex_distance(a, b, margin=1.0, method="numpy", chunk=64) == pytest.approx(brute, abs=1e-9)
+    assert nearest_vertex_distance(a, b, margin=1.0, method="numpy", chunk=64) == pytest.approx(
+        brute, abs=1e-9
+    )
     pytest.importorskip("scipy")
-    assert nearest_vertex_distance(a, b, margin=1.0, method="kdtree") == pytest.approx(brute, abs=1e-12)
+    assert nearest_vertex_distance(a, b, margin=1.0, method="kdtree") == pytest.approx(
+        brute, abs=1e-12
+    )
     assert nearest_vertex_distance(a, b + [5, 0, 0], margin=0.1) == float("inf")
 
 
 def test_bvh_modules_are_numpy_only():
     r = run_numpy_only("""
         import numpy as np
-        from gnochi_core.data import bvh, bvh_pairs, retarget, bone_maps, pairs_io
+        from gnochi_core.dataset import bvh_pairs
+        from gnochi_core.io import bvh, bvh_pose, bvh_write, pairs_folder
+        from gnochi_core.rig import bone_maps, frames, retarget, skeleton
         a = np.zeros((3, 3)); b = np.ones((2, 3)) * 0.1
         d = bvh_pairs.nearest_vertex_distance(a, b, margin=1.0)
         assert abs(d - np.sqrt(0.03)) < 1e-9, d

@@ -62,8 +62,14 @@ def random_segments(rng, n, degenerate=0.2):
 @pytest.fixture(scope="module")
 def special_reference():
     sa, ra, sb, rb = special_cases()
-    return np.array([capsule_distance_reference(sa[i:i + 1], ra[i:i + 1], sb[i:i + 1], rb[i:i + 1],
-                                                spacing=5e-4)[0, 0] for i in range(len(sa))])  # fmt: skip
+    return np.array(
+        [
+            capsule_distance_reference(
+                sa[i : i + 1], ra[i : i + 1], sb[i : i + 1], rb[i : i + 1], spacing=5e-4
+            )[0, 0]
+            for i in range(len(sa))
+        ]
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -73,8 +79,9 @@ def test_special_cases_match_brute_force(dtype, special_reference):
     assert D.dtype == dtype and np.isfinite(D).all()
     np.testing.assert_allclose(np.diag(D), special_reference, atol=1e-3)
     # hand-derived: overlapping parallel 0.1 apart, radii 0.1; crossing axes; touching T
-    np.testing.assert_allclose(np.diag(D)[[0, 3, 5]], [0.0, -0.06, 0.0],
-                               atol=1e-7 if dtype == np.float64 else 5e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        np.diag(D)[[0, 3, 5]], [0.0, -0.06, 0.0], atol=1e-7 if dtype == np.float64 else 5e-4
+    )
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
@@ -108,7 +115,9 @@ def test_distance_matrix_rejects_bad_shapes():
     with pytest.raises(ValueError, match="segments"):
         capsule_distance_matrix(np.zeros((24, 3)), np.ones(24), np.zeros((24, 2, 3)), np.ones(24))
     with pytest.raises(ValueError, match="radii"):
-        capsule_distance_matrix(np.zeros((24, 2, 3)), np.ones(23), np.zeros((24, 2, 3)), np.ones(24))
+        capsule_distance_matrix(
+            np.zeros((24, 2, 3)), np.ones(23), np.zeros((24, 2, 3)), np.ones(24)
+        )
 
 
 # ------------------------------------------------------------------------------ torch
@@ -128,8 +137,11 @@ def test_torch_matches_numpy(tdtype):
     np.testing.assert_allclose(got.numpy(), ref, atol=1e-8 if tdtype == torch.float64 else 5e-5)
     sa, ra, sb, rb = special_cases()
     got = CT.capsule_distance_matrix(*(torch.tensor(x, dtype=tdtype) for x in (sa, ra, sb, rb)))
-    np.testing.assert_allclose(got.numpy(), capsule_distance_matrix(sa, ra, sb, rb),
-                               atol=1e-8 if tdtype == torch.float64 else 5e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        got.numpy(),
+        capsule_distance_matrix(sa, ra, sb, rb),
+        atol=1e-8 if tdtype == torch.float64 else 5e-5,
+    )
 
 
 @pytest.mark.parametrize("tdtype", [torch.float32, torch.float64])
@@ -146,7 +158,9 @@ def test_torch_gradients_finite_parallel_touching_degenerate(tdtype):
         assert g is not None and bool(torch.isfinite(g).all())
     # the plain diagonal too (zero distance exactly on the crossing pair)
     ta.grad = None
-    CT.capsule_distance_matrix(ta, r_a, tb, torch.tensor(rb, dtype=tdtype)).diagonal().sum().backward()
+    CT.capsule_distance_matrix(
+        ta, r_a, tb, torch.tensor(rb, dtype=tdtype)
+    ).diagonal().sum().backward()
     assert bool(torch.isfinite(ta.grad).all())
 
 
@@ -185,7 +199,7 @@ def test_pose_capsules_matches_a_loop():
     assert seg.shape == (2, 3, 24, 2, 3)
     for idx in np.ndindex(2, 3, 24):
         for m in range(2):
-            want = G[idx][:3, :3] @ caps[idx[-1], 3 * m:3 * m + 3] + G[idx][:3, 3]
+            want = G[idx][:3, :3] @ caps[idx[-1], 3 * m : 3 * m + 3] + G[idx][:3, 3]
             np.testing.assert_allclose(seg[idx][m], want, atol=1e-12)
     np.testing.assert_array_equal(rad, caps[:, 6])
 
@@ -204,7 +218,8 @@ def test_open_body_capsules_at_rest(open_body_data):
     lengths = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
     assert lengths[20] > 0.02 and lengths[21] > 0.02
     from gnochi_core.collision.capsules import capsule_point_distance
-    from gnochi_core.collision.volume import interior_points, lattice_points
+    from gnochi_core.collision.metrics.lattice import lattice_points
+    from gnochi_core.collision.metrics.volume import interior_points
 
     h = 0.004
 
@@ -216,7 +231,7 @@ def test_open_body_capsules_at_rest(open_body_data):
     inside = []
     for j in range(24):
         p = lattice_points(seg[j].min(0) - rad[j], seg[j].max(0) + rad[j], h)
-        p = p[capsule_point_distance(p, seg[j:j + 1], rad[j:j + 1])[:, 0] <= 0]
+        p = p[capsule_point_distance(p, seg[j : j + 1], rad[j : j + 1])[:, 0] <= 0]
         inside.append(np.isin(keys(p), body).mean())
     assert np.mean(inside) > 0.75 and min(inside) > 0.25
 
@@ -256,18 +271,21 @@ def test_tolerance_is_the_fifth_percentile_clipped():
     np.testing.assert_allclose(capsule_tolerance(d, 50.0)[1, 1], np.median(d[:, 1, 1]))
 
 
-@pytest.mark.parametrize("bad, msg", [
-    (np.zeros((3, 24)), "(N, 24, 24)"),
-    (np.zeros((0, 24, 24)), "at least one"),
-    (np.full((2, 24, 24), np.nan), "NaN"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "bad, msg",
+    [
+        (np.zeros((3, 24)), "(N, 24, 24)"),
+        (np.zeros((0, 24, 24)), "at least one"),
+        (np.full((2, 24, 24), np.nan), "NaN"),
+    ],
+)
 def test_tolerance_rejects_bad_input(bad, msg):
     with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):
         capsule_tolerance(bad)
 
 
 def test_capsule_mesh_is_closed_and_outward():
-    from gnochi_core.collision.volume import mesh_volume
+    from gnochi_core.collision.metrics.volume import mesh_volume
 
     V, F = capsule_mesh([0, 0, 0], [0.2, 0, 0], 0.05, n=48)
     exact = np.pi * 0.05**2 * 0.2 + 4 / 3 * np.pi * 0.05**3

@@ -18,13 +18,17 @@ def pose_dict(aa, transl):
 
 @pytest.fixture
 def hug_pair(tmp_path, open_body_data):
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
 
     aa = np.asarray(resolve_pose("hug_open").axis_angle)
     bb = aa.copy()
     bb[0] = [0, np.pi, 0]
-    obj = {"format": "gnochi-pair/1", "body": "open", "a": pose_dict(aa, [0, 0, 0]),
-           "b": pose_dict(bb, [0, 0, 0.35])}  # fmt: skip
+    obj = {
+        "format": "gnochi-pair/1",
+        "body": "open",
+        "a": pose_dict(aa, [0, 0, 0]),
+        "b": pose_dict(bb, [0, 0, 0.35]),
+    }
     path = tmp_path / "pair.json"
     path.write_text(json.dumps(obj))
     return path, obj
@@ -41,7 +45,7 @@ def test_check_json(hug_pair, capsys):
 
 
 def test_check_npz_pair(hug_pair, tmp_path, capsys):
-    from gnochi_core.data.posefile import read_pair, write_pair
+    from gnochi_core.io.posefile import read_pair, write_pair
 
     path, _ = hug_pair
     npz = write_pair(tmp_path / "pair.npz", read_pair(path))
@@ -62,14 +66,17 @@ def _write(tmp_path, obj, name="bad.json"):
     return p
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda o: o.update(format="gnochi-pair/9"), "gnochi-pair/1"),
-    (lambda o: o.update(format="gnochi-pose/1"), "gnochi-pair/1"),
-    (lambda o: o["a"]["axis_angle"][3].__setitem__(1, float("nan")), "NaN"),
-    (lambda o: o.pop("b"), "missing field 'b'"),
-    (lambda o: o["a"].pop("axis_angle"), "axis_angle"),
-    (lambda o: o["b"].update(transl=[0, 0]), "transl"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda o: o.update(format="gnochi-pair/9"), "gnochi-pair/1"),
+        (lambda o: o.update(format="gnochi-pose/1"), "gnochi-pair/1"),
+        (lambda o: o["a"]["axis_angle"][3].__setitem__(1, float("nan")), "NaN"),
+        (lambda o: o.pop("b"), "missing field 'b'"),
+        (lambda o: o["a"].pop("axis_angle"), "axis_angle"),
+        (lambda o: o["b"].update(transl=[0, 0]), "transl"),
+    ],
+)
 def test_bad_pairs_exit_2_with_one_line(hug_pair, tmp_path, capsys, mutate, message):
     _, obj = hug_pair
     obj = json.loads(json.dumps(obj))

@@ -31,12 +31,29 @@ def test_import_and_gnochi_body_numpy_only(tmp_path):
 
 
 def test_body_from_pose_file(tmp_path, capsys):
-    pose = {"format": "gnochi-pose/1", "body": "open",
-            "axis_angle": {"left_shoulder": [0, 0, -1.2]}, "transl": [0, 0, 0]}
+    pose = {
+        "format": "gnochi-pose/1",
+        "body": "open",
+        "axis_angle": {"left_shoulder": [0, 0, -1.2]},
+        "transl": [0, 0, 0],
+    }
     p = tmp_path / "p.json"
     p.write_text(json.dumps(pose))
-    assert main(["body", "--pose", str(p), "--out", str(tmp_path / "y.glb"), "--json",
-                 "--renderer", "numpy"]) == 0
+    assert (
+        main(
+            [
+                "body",
+                "--pose",
+                str(p),
+                "--out",
+                str(tmp_path / "y.glb"),
+                "--json",
+                "--renderer",
+                "numpy",
+            ]
+        )
+        == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["vertices"] == 13718
     import trimesh
@@ -53,7 +70,9 @@ def test_body_bad_input(tmp_path, capsys):
     assert main(["body", "--pose", "standing", "--out", str(tmp_path / "a.obj")]) == 2
     assert ".glb" in capsys.readouterr().err
     bad = tmp_path / "nan.json"
-    bad.write_text('{"format": "gnochi-pose/1", "axis_angle": {"head": [NaN, 0, 0]}, "transl": [0,0,0]}')
+    bad.write_text(
+        '{"format": "gnochi-pose/1", "axis_angle": {"head": [NaN, 0, 0]}, "transl": [0,0,0]}'
+    )
     assert main(["body", "--pose", str(bad), "--png", str(tmp_path / "b.png")]) == 2
     assert "NaN" in capsys.readouterr().err
     assert not (tmp_path / "b.png").exists()

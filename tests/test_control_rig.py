@@ -10,20 +10,36 @@ import pytest
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import axis_angle_to_matrix
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS
-from gnochi_core.data.bone_maps import PRESETS, detect_bone_map, rigify_control_map
-from gnochi_core.data.retarget import ControlDrive, Retargeter, Rig, rotation_angle
+from gnochi_core.rig.bone_maps import PRESETS, detect_bone_map, rigify_control_map
+from gnochi_core.rig.control_rig import ControlDrive, rotation_angle
+from gnochi_core.rig.retarget import Retargeter
+from gnochi_core.rig.skeleton import Rig
 
 J = JOINT_INDEX
 #: SMPL joint -> the DEF- bone of Blender's Rigify human (first candidate of the preset)
 DEF = {j: PRESETS["rigify"][j][0] for j in JOINT_NAMES}
-FK = {"pelvis": "spine_fk", "spine1": "spine_fk.001", "spine2": "spine_fk.002",
-      "spine3": "spine_fk.003", "neck": "neck", "head": "head"}
+FK = {
+    "pelvis": "spine_fk",
+    "spine1": "spine_fk.001",
+    "spine2": "spine_fk.002",
+    "spine3": "spine_fk.003",
+    "neck": "neck",
+    "head": "head",
+}
 for side, s in (("left", "L"), ("right", "R")):
-    FK.update({f"{side}_collar": f"shoulder.{s}", f"{side}_shoulder": f"upper_arm_fk.{s}",
-               f"{side}_elbow": f"forearm_fk.{s}", f"{side}_wrist": f"hand_fk.{s}",
-               f"{side}_hand": f"f_middle.01.{s}", f"{side}_hip": f"thigh_fk.{s}",
-               f"{side}_knee": f"shin_fk.{s}", f"{side}_ankle": f"foot_fk.{s}",
-               f"{side}_foot": f"toe_fk.{s}"})
+    FK.update(
+        {
+            f"{side}_collar": f"shoulder.{s}",
+            f"{side}_shoulder": f"upper_arm_fk.{s}",
+            f"{side}_elbow": f"forearm_fk.{s}",
+            f"{side}_wrist": f"hand_fk.{s}",
+            f"{side}_hand": f"f_middle.01.{s}",
+            f"{side}_hip": f"thigh_fk.{s}",
+            f"{side}_knee": f"shin_fk.{s}",
+            f"{side}_ankle": f"foot_fk.{s}",
+            f"{side}_foot": f"toe_fk.{s}",
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +67,9 @@ def _rigify_like(joints, rng) -> Rig:
     add("ORG-spine", "root", joints[0])
     for j in range(24):
         p = PARENTS[j]
-        parent = ("root" if p < 0 else "ORG-spine" if p == 0 and j != J["spine1"] else DEF[JOINT_NAMES[p]])
+        parent = (
+            "root" if p < 0 else "ORG-spine" if p == 0 and j != J["spine1"] else DEF[JOINT_NAMES[p]]
+        )
         add(DEF[JOINT_NAMES[j]], parent, joints[j])
     add("torso", "root", joints[0] + [0, 0.1, 0])
     add("hips", "torso", joints[J["spine2"]])
@@ -59,8 +77,11 @@ def _rigify_like(joints, rng) -> Rig:
     for j in range(24):
         p = PARENTS[j]
         add(FK[JOINT_NAMES[j]], "torso" if p < 0 else FK[JOINT_NAMES[p]], joints[j])
-    for d, t in (("DEF-upper_arm.L", "upper_arm_tweak.L"), ("DEF-thigh.R", "thigh_tweak.R"),
-                 ("DEF-spine.001", "tweak_spine.001")):
+    for d, t in (
+        ("DEF-upper_arm.L", "upper_arm_tweak.L"),
+        ("DEF-thigh.R", "thigh_tweak.R"),
+        ("DEF-spine.001", "tweak_spine.001"),
+    ):
         i = names.index(d)
         flip = np.diag([-1.0, -1.0, 1.0]) if t == "thigh_tweak.R" else np.eye(3)  # Y against DEF's
         add(t, d, heads[i], rots[i] @ flip)
@@ -74,11 +95,28 @@ def _rigify_like(joints, rng) -> Rig:
 
 
 def test_rigify_control_map_and_missing_controls():
-    names = list(DEF.values()) + list(FK.values()) + [
-        "torso", "hips", "chest", "upper_arm_tweak.L", "upper_arm_tweak.R", "thigh_tweak.L",
-        "thigh_tweak.R", "tweak_spine.001", "tweak_spine.002", "tweak_spine.003",
-        "upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R",
-        "f_index.01.L", "f_ring.01.R"]
+    names = (
+        list(DEF.values())
+        + list(FK.values())
+        + [
+            "torso",
+            "hips",
+            "chest",
+            "upper_arm_tweak.L",
+            "upper_arm_tweak.R",
+            "thigh_tweak.L",
+            "thigh_tweak.R",
+            "tweak_spine.001",
+            "tweak_spine.002",
+            "tweak_spine.003",
+            "upper_arm_parent.L",
+            "upper_arm_parent.R",
+            "thigh_parent.L",
+            "thigh_parent.R",
+            "f_index.01.L",
+            "f_ring.01.R",
+        ]
+    )
     preset, mapping = detect_bone_map(names)
     assert preset == "rigify" and len(mapping) == 24
     cmap = rigify_control_map(mapping, names)
@@ -86,10 +124,15 @@ def test_rigify_control_map_and_missing_controls():
     assert cmap.drives["spine_fk.002"] == "DEF-spine.002" and cmap.drives["neck"] == "DEF-spine.004"
     assert cmap.drives["f_index.01.L"] == cmap.drives["f_middle.01.L"] == "DEF-f_middle.01.L"
     assert "f_pinky.01.L" not in cmap.drives  # only the fingers the rig has
-    assert cmap.twist == {"DEF-upper_arm.L": "upper_arm_tweak.L", "DEF-thigh.L": "thigh_tweak.L",
-                          "DEF-upper_arm.R": "upper_arm_tweak.R", "DEF-thigh.R": "thigh_tweak.R",
-                          "DEF-spine.001": "tweak_spine.001", "DEF-spine.002": "tweak_spine.002",
-                          "DEF-spine.003": "tweak_spine.003"}
+    assert cmap.twist == {
+        "DEF-upper_arm.L": "upper_arm_tweak.L",
+        "DEF-thigh.L": "thigh_tweak.L",
+        "DEF-upper_arm.R": "upper_arm_tweak.R",
+        "DEF-thigh.R": "thigh_tweak.R",
+        "DEF-spine.001": "tweak_spine.001",
+        "DEF-spine.002": "tweak_spine.002",
+        "DEF-spine.003": "tweak_spine.003",
+    }
     assert cmap.root == "torso" and cmap.pivot == "hips" and cmap.rest == ("hips", "chest")
     assert ("thigh_parent.R", "IK_FK", 1.0) in cmap.switches and len(cmap.switches) == 4
     assert cmap.swing_only == ("DEF-f_middle.01.L", "DEF-f_middle.01.R")
@@ -109,9 +152,15 @@ def test_control_targets_carry_the_deform_pose(body):
     rig = _rigify_like(body.rest_joints(), rng)
     _, mapping = detect_bone_map(rig.names, preset="rigify")
     cmap = rigify_control_map(mapping, rig.names)
-    drive = ControlDrive(rig, cmap.drives, cmap.root, cmap.pivot, cmap.twist,
-                         depends={"forearm_fk.L": ["hand_fk.R"]},
-                         swing_only=cmap.swing_only)
+    drive = ControlDrive(
+        rig,
+        cmap.drives,
+        cmap.root,
+        cmap.pivot,
+        cmap.twist,
+        depends={"forearm_fk.L": ["hand_fk.R"]},
+        swing_only=cmap.swing_only,
+    )
     assert drive.controls[0] == "torso" and drive.deforms[0] == "DEF-spine.002"  # head at hips
     r = Retargeter(rig, mapping, body)
     aa = rng.normal(scale=0.5, size=(5, 24, 3))
@@ -142,21 +191,26 @@ def test_twist_fix_and_deform_error(body):
     rig = _rigify_like(body.rest_joints(), rng)
     _, mapping = detect_bone_map(rig.names, preset="rigify")
     cmap = rigify_control_map(mapping, rig.names)
-    drive = ControlDrive(rig, cmap.drives, cmap.root, cmap.pivot, cmap.twist,
-                         swing_only=cmap.swing_only)
+    drive = ControlDrive(
+        rig, cmap.drives, cmap.root, cmap.pivot, cmap.twist, swing_only=cmap.swing_only
+    )
     assert drive.tweaks == ("upper_arm_tweak.L", "thigh_tweak.R", "tweak_spine.001")
     P = Retargeter(rig, mapping, body).from_smpl(rng.normal(scale=0.5, size=(24, 3)), None)
     actual = P.copy()
     theta = np.array([0.7, -1.2, 0.3])
     for d, t in zip(drive.twist_bones, theta):  # the rig left these bones twisted by -theta
         c, s = np.cos(-t), np.sin(-t)
-        actual[rig.index(d), :3, :3] = P[rig.index(d), :3, :3] @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        actual[rig.index(d), :3, :3] = P[rig.index(d), :3, :3] @ np.array(
+            [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        )
     got = drive.twist(P, actual)
     # thigh_tweak.R's Y axis points against DEF-thigh.R's: its Y rotation is the opposite
     np.testing.assert_allclose(got, theta * np.array([1.0, -1.0, 1.0]), atol=1e-9)
     err, _ = drive.deform_error(P, actual)
     measured = dict(zip(drive.measured, err))
-    assert abs(measured["DEF-upper_arm.L"] - 0.7) < 1e-9 and abs(measured["DEF-thigh.R"] - 1.2) < 1e-9
+    assert (
+        abs(measured["DEF-upper_arm.L"] - 0.7) < 1e-9 and abs(measured["DEF-thigh.R"] - 1.2) < 1e-9
+    )
     # a finger base twisted about its own axis is on target (swing only); bent, it is not
     f = rig.index("DEF-f_middle.01.L")
     actual[f, :3, :3] = P[f, :3, :3] @ np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])

@@ -1,4 +1,4 @@
-"""The Copilot (G6): determinism, interpolation, refine guarantees, batch decode, CapFix effect,
+"""The Copilot: determinism, interpolation, refine guarantees, batch decode, CapFix effect,
 bad input."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from numpy_only import run_numpy_only
 
-from gnochi_core.copilot import Copilot, slerp
-from gnochi_core.data.examples import resolve_pose
-from gnochi_core.data.posefile import Pose
+from gnochi_core.copilot.copilot import Copilot, slerp
+from gnochi_core.io.examples import resolve_pose
+from gnochi_core.pose import Pose
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +33,8 @@ def test_deterministic_across_calls_and_processes(cp):
         np.testing.assert_array_equal(x, y)
     code = (
         "import json, numpy as np\n"
-        "from gnochi_core.copilot import Copilot\n"
-        "from gnochi_core.data.examples import resolve_pose\n"
+        "from gnochi_core.copilot.copilot import Copilot\n"
+        "from gnochi_core.io.examples import resolve_pose\n"
         "rs = Copilot.default().generate(resolve_pose('handshake'), n=3, seed=7)\n"
         "print(json.dumps([r.pose.axis_angle.tolist() for r in rs]))\n"
     )
@@ -62,7 +62,7 @@ def test_interpolate_endpoints_and_smooth(cp):
 
 
 def test_refine_guarantees_exact_inter_and_contact(cp):
-    from gnochi_core.collision.metrics import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
 
     pose = resolve_pose("hug_open")
     raw = cp.generate(pose, n=2, seed=3, fix=False)
@@ -78,9 +78,9 @@ def test_refine_guarantees_exact_inter_and_contact(cp):
 REFINE_CHECK = """
 import json, sys
 import numpy as np
-from gnochi_core.copilot import Copilot
-from gnochi_core.data.examples import resolve_pose
-from gnochi_core.data.posefile import Pose
+from gnochi_core.copilot.copilot import Copilot
+from gnochi_core.io.examples import resolve_pose
+from gnochi_core.io.posefile import Pose
 cp = Copilot.default()
 c = resolve_pose("hug_open")
 r, info = cp.refine(c, Pose(c.axis_angle, c.transl + [0.05, 0.0, 0.0]), max_steps=1)
@@ -94,10 +94,12 @@ def test_refine_backstop_clears_a_deep_start_with_a_tiny_step_limit(cp):
     """R = C's own pose 5 cm to the side (thousands of cm³ inside C), one resolver step per
     pass: the resolver cannot clear it, the rigid backstop must, in a numpy-only process, and
     leave the bodies touching. Its recorded Inter is the exact check's, to the voxel."""
-    from gnochi_core.collision.metrics import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
 
     c = resolve_pose("hug_open")
-    assert check_pair(cp.body, c, Pose(c.axis_angle, c.transl + [0.05, 0.0, 0.0]))["inter_cm3"] > 1000
+    assert (
+        check_pair(cp.body, c, Pose(c.axis_angle, c.transl + [0.05, 0.0, 0.0]))["inter_cm3"] > 1000
+    )
     run = run_numpy_only(REFINE_CHECK)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout.strip().splitlines()[-1])
@@ -112,12 +114,12 @@ def test_refine_backstop_clears_a_deep_start_with_a_tiny_step_limit(cp):
 def test_refine_pull_in_ends_touching(cp):
     """A valid R that the resolver left apart slides back along the pelvis line until it
     touches C (the backstop's bisection, the other way)."""
-    from gnochi_core.collision.metrics import check_pair
-    from gnochi_core.refine import Refiner
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.copilot.refine import Refiner
 
     c = resolve_pose("standing")
     aa, t = c.axis_angle, c.transl + [0.6, 0.0, 0.1]
-    ref = Refiner(cp, c)
+    ref = Refiner(cp.body, cp.part_sdf, cp.skin_faces, c)
     assert ref.inter(aa, t) == 0.0 and not ref.touching(aa, t, 0.0)
     d = ref.direction(aa, t)
     s = ref.pull_in(aa, t, d)
@@ -141,8 +143,8 @@ def test_main_skin_faces_is_the_exact_checks():
     pytest.importorskip("igl")
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.collision.metrics import PairChecker
-    from gnochi_core.refine import main_skin_faces
+    from gnochi_core.collision.metrics.check import PairChecker
+    from gnochi_core.copilot.refine import main_skin_faces
 
     body = Body(load_body_data("open"))
     faces = np.asarray(body.faces)
@@ -172,7 +174,7 @@ def test_decode_many_matches_decode(cp):
 
 
 def test_fix_lowers_mean_inter(cp):
-    from gnochi_core.collision.metrics import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
 
     inter = {True: [], False: []}
     for name in ("hug_open", "reach_forward", "dance_frame"):
@@ -184,7 +186,7 @@ def test_fix_lowers_mean_inter(cp):
 
 
 def test_estimate_tracks_exact(cp):
-    from gnochi_core.collision.metrics import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
 
     pose = resolve_pose("hug_open")
     for r in cp.generate(pose, n=2, seed=0, fix=False):
@@ -216,8 +218,8 @@ def test_inference_imports_no_torch():
     r = run_numpy_only(
         """
         import sys
-        from gnochi_core.copilot import Copilot
-        from gnochi_core.data.examples import resolve_pose
+        from gnochi_core.copilot.copilot import Copilot
+        from gnochi_core.io.examples import resolve_pose
         cp = Copilot.default()
         rs = cp.generate(resolve_pose("hug_open"), n=2, seed=0)
         rs[0].diagnostics()
@@ -232,8 +234,8 @@ def test_inference_imports_no_torch():
 def test_decode_matches_the_relative_placement(cp):
     """The slider's fused 6D -> axis-angle path places R exactly as `from_relative` does
     from the networks' raw outputs (a C with a turned, lifted root)."""
+    from gnochi_core.body.relative import from_relative
     from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-    from gnochi_core.data.relative import from_relative
     from gnochi_core.models.npnn import rot6d_to_matrix
 
     base = resolve_pose("hug_open")
@@ -244,13 +246,20 @@ def test_decode_matches_the_relative_placement(cp):
     got_aa, got_t = cp.decode_poses(pose, z)
     theta_c = axis_angle_to_matrix(aa_c[1:])[..., :2].reshape(23, 6)
     theta, rot, transl = cp.models.react(theta_c, z, fix=True)
-    rel = np.concatenate([matrix_to_axis_angle(rot6d_to_matrix(np.asarray(rot, np.float64)))[:, None],
-                          matrix_to_axis_angle(rot6d_to_matrix(np.asarray(theta, np.float64).reshape(4, 23, 6)))],
-                         axis=1)
-    want_aa, want_t = from_relative(rel, np.asarray(transl, np.float64), aa_c, pose.transl,
-                                    cp.body.rest_joints()[0])
+    rel = np.concatenate(
+        [
+            matrix_to_axis_angle(rot6d_to_matrix(np.asarray(rot, np.float64)))[:, None],
+            matrix_to_axis_angle(rot6d_to_matrix(np.asarray(theta, np.float64).reshape(4, 23, 6))),
+        ],
+        axis=1,
+    )
+    want_aa, want_t = from_relative(
+        rel, np.asarray(transl, np.float64), aa_c, pose.transl, cp.body.rest_joints()[0]
+    )
     np.testing.assert_allclose(got_t, want_t, atol=1e-9)
-    np.testing.assert_allclose(axis_angle_to_matrix(got_aa), axis_angle_to_matrix(want_aa), atol=1e-9)
+    np.testing.assert_allclose(
+        axis_angle_to_matrix(got_aa), axis_angle_to_matrix(want_aa), atol=1e-9
+    )
     # lazy prior energy: the batch's, computed once, the same value as the direct call
     rs = cp.generate(pose, 3, seed=2)
     e = cp.prior_energy(np.stack([r.pose.axis_angle for r in rs]))

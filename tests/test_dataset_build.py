@@ -21,12 +21,13 @@ import numpy as np
 import pytest
 
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from gnochi_core.data.augment import Stages, project_limits
-from gnochi_core.data.build import assign_splits, build_dataset, make_plan, verify_complete
-from gnochi_core.data.dataset_io import SHARD_KEYS, load_dataset
-from gnochi_core.data.dataset_stats import dataset_stats
-from gnochi_core.data.posefile import Pose
-from gnochi_core.data.presets import BuildConfig, get_preset
+from gnochi_core.dataset.augment import Stages, project_limits
+from gnochi_core.dataset.build import build_dataset, verify_complete
+from gnochi_core.dataset.plan import assign_splits, make_plan
+from gnochi_core.dataset.presets import BuildConfig, get_preset
+from gnochi_core.dataset.stats import dataset_stats
+from gnochi_core.io.dataset_folder import SHARD_KEYS, load_dataset
+from gnochi_core.pose import Pose
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
@@ -39,13 +40,13 @@ def _verts(body, p: Pose) -> np.ndarray:
 
 def vertex_gap(va, vb) -> float:
     """Nearest vertex-to-vertex distance (an upper bound on the surface distance); inf > 5 cm."""
-    from gnochi_core.data.bvh_pairs import nearest_vertex_distance
+    from gnochi_core.dataset.bvh_pairs import nearest_vertex_distance
 
     return nearest_vertex_distance(va, vb, margin=0.05)
 
 
 def inter_cm3(va, vb, faces) -> float:
-    from gnochi_core.collision.volume import intersection_volume
+    from gnochi_core.collision.metrics.volume import intersection_volume
 
     return intersection_volume(va, faces, vb, faces) * 1e6
 
@@ -62,13 +63,19 @@ class ToySource:
         out = []
         for name in names:
             for g in range(int(options.get("groups_per_archetype", 2))):
-                out.append({"name": f"toy/{name}/{g}", "archetype": name, "base_pairs": n,
-                            "identity": f"toy:{name}:{seed}:{g}",
-                            "params": {"pose": name, "seed": seed, "g": g}})  # fmt: skip
+                out.append(
+                    {
+                        "name": f"toy/{name}/{g}",
+                        "archetype": name,
+                        "base_pairs": n,
+                        "identity": f"toy:{name}:{seed}:{g}",
+                        "params": {"pose": name, "seed": seed, "g": g},
+                    }
+                )
         return out
 
     def load(self, group, start, stop, body):
-        from gnochi_core.data.examples import resolve_pose
+        from gnochi_core.io.examples import resolve_pose
 
         p = group["params"]
         base = resolve_pose(p["pose"])
@@ -78,8 +85,9 @@ class ToySource:
             a = Pose(base.axis_angle, base.transl)
             aa_b = np.array(base.axis_angle)
             yaw = np.pi + rng.uniform(-0.2, 0.2)
-            aa_b[0] = matrix_to_axis_angle(axis_angle_to_matrix(np.array([0.0, yaw, 0.0]))
-                                           @ axis_angle_to_matrix(aa_b[0]))  # fmt: skip
+            aa_b[0] = matrix_to_axis_angle(
+                axis_angle_to_matrix(np.array([0.0, yaw, 0.0])) @ axis_angle_to_matrix(aa_b[0])
+            )
             va = _verts(body, a)
             lo, hi = 0.1, 1.3
             for _ in range(10):  # bisection on the vertex gap (to about 1 mm)
@@ -116,15 +124,28 @@ TOY_SOURCES = {"synth": ToySource()}
 
 
 def toy_config(**kw) -> BuildConfig:
-    base = dict(preset="micro", variants=2, shard_base_pairs=2, projection="limits",
-                synth={"max_archetypes": 2, "groups_per_archetype": 2, "pairs_per_group": 2},
-                bvh={"takes": []}, hi4d={"root": ""})  # fmt: skip
+    base = dict(
+        preset="micro",
+        variants=2,
+        shard_base_pairs=2,
+        projection="limits",
+        synth={"max_archetypes": 2, "groups_per_archetype": 2, "pairs_per_group": 2},
+        bvh={"takes": []},
+        hi4d={"root": ""},
+    )
     return BuildConfig(**{**base, **kw})
 
 
 def toy_build(out, workers=2, backend="local", **kw):
-    return build_dataset(out, toy_config(**kw), workers=workers, backend=backend,
-                         stages=TOY_STAGES, sources=TOY_SOURCES, progress=False)  # fmt: skip
+    return build_dataset(
+        out,
+        toy_config(**kw),
+        workers=workers,
+        backend=backend,
+        stages=TOY_STAGES,
+        sources=TOY_SOURCES,
+        progress=False,
+    )
 
 
 def shard_arrays(folder: Path) -> dict:
@@ -152,8 +173,11 @@ def toy_dataset(tmp_path_factory):
 
 # ------------------------------------------------------------------------------- tests
 def test_splits_are_grouped_deterministic_and_about_76_24():
-    groups = [{"name": f"synth/{a}/{g:03d}", "source": "synth", "archetype": a}
-              for a in "abcdefghij" for g in range(10)]  # fmt: skip
+    groups = [
+        {"name": f"synth/{a}/{g:03d}", "source": "synth", "archetype": a}
+        for a in "abcdefghij"
+        for g in range(10)
+    ]
     s1 = assign_splits(groups, 0.24, seed=5)
     assert s1 == assign_splits(list(reversed(groups)), 0.24, seed=5)
     n_test = sum(v == "test" for v in s1.values())
@@ -195,7 +219,7 @@ def test_build_is_valid_and_grouped(toy_dataset, open_body_data):
     assert m["config"]["seed"] == 0 and m["preset"] == "micro" and "code_version" in m
     # every stored pair re-checked from scratch: exact Inter <= 1 cm3 and in contact
     from gnochi_core.body.model import Body
-    from gnochi_core.collision.metrics import PairChecker
+    from gnochi_core.collision.metrics.check import PairChecker
 
     check = PairChecker(Body(open_body_data))
     ds = load_dataset(out)
@@ -213,12 +237,21 @@ def test_same_seed_same_dataset_any_worker_count(toy_dataset, tmp_path):
     toy_build(tmp_path / "D1", workers=1)
     assert_same_arrays(shard_arrays(out), shard_arrays(tmp_path / "D1"))
     # another seed gives other variants of the same base pairs
-    from gnochi_core.data.build import WorkerSpec, build_shard
+    from gnochi_core.dataset.plan import WorkerSpec
+    from gnochi_core.dataset.shard import build_shard
 
     def first_shard(seed):
         plan = make_plan(toy_config(seed=seed), TOY_SOURCES)
-        spec = WorkerSpec(body="open", seed=seed, variants=2, include_base=True, noise=plan.noise,
-                          filter=plan.config.filter, stages=TOY_STAGES, sources=TOY_SOURCES)
+        spec = WorkerSpec(
+            body="open",
+            seed=seed,
+            variants=2,
+            include_base=True,
+            noise=plan.noise,
+            filter=plan.config.filter,
+            stages=TOY_STAGES,
+            sources=TOY_SOURCES,
+        )
         g, s = plan.groups[0], plan.shards[0]
         return build_shard(spec, g, s["start"], s["stop"])[0]
 
@@ -241,8 +274,13 @@ def test_resume_after_sigkill(toy_dataset, tmp_path):
     script = tmp_path / "run_build.py"
     script.write_text(textwrap.dedent(_KILL_SCRIPT.format(tests=str(TESTS), out=str(out))))
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, env=env,
-                            start_new_session=True, stderr=subprocess.PIPE)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=env,
+        start_new_session=True,
+        stderr=subprocess.PIPE,
+    )
     first = out / "progress" / "shard-00000.json"
     deadline = time.time() + 240
     while not first.exists() and proc.poll() is None and time.time() < deadline:
@@ -281,7 +319,7 @@ def test_ray_and_local_give_the_same_dataset(toy_dataset, tmp_path):
 def test_ray_missing_names_the_extra(monkeypatch):
     import builtins
 
-    from gnochi_core.data import ray_backend
+    from gnochi_core.dataset import ray_runner as ray_backend
 
     real = builtins.__import__
 
@@ -298,37 +336,89 @@ def test_ray_missing_names_the_extra(monkeypatch):
 def test_cli_stats_and_show(toy_dataset, tmp_path):
     out, _ = toy_dataset
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    r = subprocess.run([sys.executable, "-m", "gnochi_core", "dataset", "stats", str(out), "--json"],
-                       capture_output=True, text=True, env=env, check=True)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-m", "gnochi_core", "dataset", "stats", str(out), "--json"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
     st = json.loads(r.stdout)
-    for k in ("pairs", "groups", "train_pairs", "test_pairs", "train_groups", "test_groups",
-              "shared_groups", "contact_rate", "inter_cm3_mean", "inter_cm3_max", "per_source"):
+    for k in (
+        "pairs",
+        "groups",
+        "train_pairs",
+        "test_pairs",
+        "train_groups",
+        "test_groups",
+        "shared_groups",
+        "contact_rate",
+        "inter_cm3_mean",
+        "inter_cm3_max",
+        "per_source",
+    ):
         assert k in st
     assert st["shared_groups"] == 0 and "synth" in st["per_source"]
     png = tmp_path / "pair.png"
-    r = subprocess.run([sys.executable, "-m", "gnochi_core", "dataset", "show", str(out),
-                        "--index", "0", "--png", str(png), "--renderer", "numpy", "--json"],
-                       capture_output=True, text=True, env=env, check=True)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gnochi_core",
+            "dataset",
+            "show",
+            str(out),
+            "--index",
+            "0",
+            "--png",
+            str(png),
+            "--renderer",
+            "numpy",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    )
     shown = json.loads(r.stdout)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shown["index"] == 0
-    r = subprocess.run([sys.executable, "-m", "gnochi_core", "dataset", "show", str(out),
-                        "--index", "100000", "--png", str(png)], capture_output=True, text=True,
-                       env=env)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gnochi_core",
+            "dataset",
+            "show",
+            str(out),
+            "--index",
+            "100000",
+            "--png",
+            str(png),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     assert r.returncode == 2 and "out of range" in r.stderr
 
 
 def test_hi4d_source_reads_sequences(tmp_path, open_body_data):
     from gnochi_core.body.model import Body
-    from gnochi_core.data.sources import SMPL_PELVIS, Hi4DSource
+    from gnochi_core.dataset.sources import SMPL_PELVIS, Hi4DSource
 
     rng = np.random.default_rng(0)
     for seq in ("pair00/hug00", "pair01/dance02"):
         d = tmp_path / seq / "smpl"
         d.mkdir(parents=True)
         for f in range(5):
-            np.savez(d / f"{f:06d}.npz", global_orient=rng.normal(size=(2, 3)),
-                     body_pose=rng.normal(size=(2, 69)), transl=rng.normal(size=(2, 3)),
-                     betas=np.zeros((2, 10)))  # fmt: skip
+            np.savez(
+                d / f"{f:06d}.npz",
+                global_orient=rng.normal(size=(2, 3)),
+                body_pose=rng.normal(size=(2, 69)),
+                transl=rng.normal(size=(2, 3)),
+                betas=np.zeros((2, 10)),
+            )
     src = Hi4DSource()
     groups = src.groups({"root": str(tmp_path), "stride": 2}, seed=0)
     assert [g["name"] for g in groups] == ["hi4d/pair00/hug00", "hi4d/pair01/dance02"]
@@ -348,8 +438,11 @@ def test_hi4d_source_reads_sequences(tmp_path, open_body_data):
 def _real_stages_missing() -> str | None:
     import importlib.util
 
-    for mod in ("gnochi_core.data.synth", "gnochi_core.collision.metrics",
-                "gnochi_core.collision.resolver"):  # fmt: skip
+    for mod in (
+        "gnochi_core.synth.synthesizer",
+        "gnochi_core.collision.metrics.check",
+        "gnochi_core.collision.resolver.solver",
+    ):
         if importlib.util.find_spec(mod) is None:
             return f"{mod} is not in this checkout yet"
     return None
@@ -364,9 +457,25 @@ def test_tiny_preset_end_to_end(tmp_path):
     out = tmp_path / "tiny"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "gnochi_core", "dataset", "build", "--preset", "tiny",
-                        "--out", str(out), "--workers", "2", "--json"],
-                       capture_output=True, text=True, env=env)  # fmt: skip
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gnochi_core",
+            "dataset",
+            "build",
+            "--preset",
+            "tiny",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
     seconds = time.perf_counter() - t
     assert r.returncode == 0, r.stderr[-3000:]
     summary = json.loads(r.stdout)
@@ -378,7 +487,7 @@ def test_tiny_preset_end_to_end(tmp_path):
     # the exact check, rerun on every stored pair
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.collision.metrics import PairChecker
+    from gnochi_core.collision.metrics.check import PairChecker
 
     check = PairChecker(Body(load_body_data("open")))
     ds = load_dataset(out)
@@ -397,10 +506,10 @@ def test_presets_are_valid():
 
 def test_bvh_source_takes_every_stride_frame(tmp_path, open_body_data, monkeypatch):
     from gnochi_core.body.model import Body
-    from gnochi_core.data.bvh import bvh_from_pose, write_bvh
-    from gnochi_core.data.bvh_pairs import import_bvh_pair
-    from gnochi_core.data.retarget import smpl_pose_world, smpl_rig
-    from gnochi_core.data.sources import BVH_ENV, BvhSource
+    from gnochi_core.dataset.bvh_pairs import import_bvh_pair
+    from gnochi_core.dataset.sources import BVH_ENV, BvhSource
+    from gnochi_core.io.bvh_write import bvh_from_pose, write_bvh
+    from gnochi_core.rig.skeleton import smpl_pose_world, smpl_rig
 
     body = Body(open_body_data)
     rng = np.random.default_rng(3)

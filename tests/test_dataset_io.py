@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from gnochi_core.data.dataset_io import (
+from gnochi_core.io.dataset_folder import (
     load_dataset,
     read_manifest,
     shard_name,
@@ -14,10 +14,14 @@ from gnochi_core.data.dataset_io import (
 
 def fake_arrays(n, groups, rng):
     return {
-        "a_axis_angle": rng.normal(size=(n, 24, 3)), "a_transl": rng.normal(size=(n, 3)),
-        "b_axis_angle": rng.normal(size=(n, 24, 3)), "b_transl": rng.normal(size=(n, 3)),
-        "group": rng.integers(0, groups, n), "variant": rng.integers(0, 10, n),
-        "inter_cm3": rng.uniform(0, 1, n), "min_distance_m": rng.uniform(0, 0.01, n),
+        "a_axis_angle": rng.normal(size=(n, 24, 3)),
+        "a_transl": rng.normal(size=(n, 3)),
+        "b_axis_angle": rng.normal(size=(n, 24, 3)),
+        "b_transl": rng.normal(size=(n, 3)),
+        "group": rng.integers(0, groups, n),
+        "variant": rng.integers(0, 10, n),
+        "inter_cm3": rng.uniform(0, 1, n),
+        "min_distance_m": rng.uniform(0, 0.01, n),
     }
 
 

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from gnochi_core.body import joint_limits as JL
 from gnochi_core.body.rotations import axis_angle_to_matrix
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, mirror_index
-from gnochi_core.data import joint_limits as JL
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +60,9 @@ def test_components_round_trip(limits, dtype):
     c = JL.limit_components(aa, limits.twist_axis)
     back = JL.from_limit_components(c, limits.twist_axis)
     tol = 1e-5 if dtype == np.float32 else 1e-12
-    np.testing.assert_allclose(axis_angle_to_matrix(back), axis_angle_to_matrix(aa.astype(np.float64)),
-                               atol=tol)
+    np.testing.assert_allclose(
+        axis_angle_to_matrix(back), axis_angle_to_matrix(aa.astype(np.float64)), atol=tol
+    )
     # the swing part has no component on the twist axis: c[axis] is the twist angle alone
     assert np.all(np.abs(c) <= np.pi + 1e-6)
 
@@ -121,8 +122,9 @@ def test_torch_twins_agree_with_numpy(limits, dtype):
     over = np.maximum(c_np - limits.hi, 0) + np.maximum(limits.lo - c_np, 0)
     over[:, ~limits.limited] = 0
     pen = JL.limit_penalty_torch(t, limits).double().numpy()
-    np.testing.assert_allclose(pen, (over ** 2).sum((-1, -2)), rtol=1e-3 if dtype == "float32" else 1e-9,
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        pen, (over**2).sum((-1, -2)), rtol=1e-3 if dtype == "float32" else 1e-9, atol=1e-6
+    )
 
 
 def test_penalty_gradients_are_finite_and_zero_inside(limits):

@@ -22,8 +22,13 @@ def random_pose(shape, seed, scale=0.6):
 
 def reference_forward(data, axis_angle, transl=None, betas=None):
     """Body.forward spelled out with the slow references."""
-    v = data.v_template if betas is None else (
-        data.v_template + np.einsum("vck,...k->...vc", data.shapedirs[..., : betas.shape[-1]], betas)
+    v = (
+        data.v_template
+        if betas is None
+        else (
+            data.v_template
+            + np.einsum("vck,...k->...vc", data.shapedirs[..., : betas.shape[-1]], betas)
+        )
     )
     rest = np.einsum("jv,...vc->...jc", data.J_regressor, v)
     rot = axis_angle_to_matrix(axis_angle)
@@ -46,11 +51,15 @@ def test_zero_pose_reproduces_rest_exactly(toy_body_data):
     assert isinstance(out, BodyOutput)
     np.testing.assert_array_equal(out.vertices, toy_body_data.v_template)
     np.testing.assert_array_equal(out.joints, body.rest_joints())
-    np.testing.assert_array_equal(out.transforms[..., :3, :3], np.broadcast_to(np.eye(3), (24, 3, 3)))
+    np.testing.assert_array_equal(
+        out.transforms[..., :3, :3], np.broadcast_to(np.eye(3), (24, 3, 3))
+    )
     np.testing.assert_array_equal(out.transforms[..., :3, 3], body.rest_joints())
     betas = np.array([0.5, -1.0, 2.0])
     out = body.forward(np.zeros((2, NUM_JOINTS, 3)), betas=betas)
-    np.testing.assert_array_equal(out.vertices, np.broadcast_to(body.rest_vertices(betas), (2, body.num_vertices, 3)))
+    np.testing.assert_array_equal(
+        out.vertices, np.broadcast_to(body.rest_vertices(betas), (2, body.num_vertices, 3))
+    )
 
 
 def test_rest_shape(toy_body_data):
@@ -63,7 +72,11 @@ def test_rest_shape(toy_body_data):
     np.testing.assert_allclose(body.rest_vertices(betas), want, atol=1e-14)
     np.testing.assert_allclose(body.rest_joints(betas), d.J_regressor @ want, atol=1e-14)
     # fewer betas than directions use the first ones; zeros give the mean shape
-    np.testing.assert_allclose(body.rest_vertices(betas[:, :1]), d.v_template + d.shapedirs[..., 0] * betas[:, :1, None], atol=1e-14)
+    np.testing.assert_allclose(
+        body.rest_vertices(betas[:, :1]),
+        d.v_template + d.shapedirs[..., 0] * betas[:, :1, None],
+        atol=1e-14,
+    )
     np.testing.assert_array_equal(body.rest_joints(np.zeros(3)), body.rest_joints())
     # the cached mean-shape joints cannot be modified through the API
     body.rest_joints()[0] += 1.0
@@ -168,7 +181,9 @@ def test_pose_correctives(toy_body_data):
     off = K.pose_correctives(rot, toy_body_data.posedirs)
     feat = K.pose_features(rot)
     assert feat.shape == (2, 207)
-    np.testing.assert_allclose(off, np.einsum("vcp,bp->bvc", toy_body_data.posedirs, feat), atol=1e-14)
+    np.testing.assert_allclose(
+        off, np.einsum("vcp,bp->bvc", toy_body_data.posedirs, feat), atol=1e-14
+    )
     assert K.pose_correctives(rot, None) == 0.0
     with pytest.raises(ValueError, match="posedirs"):
         K.pose_correctives(rot[..., 1:, :, :], toy_body_data.posedirs)
@@ -235,18 +250,31 @@ def test_torch_matches_numpy(toy_body_data, torch):
     from gnochi_core.body.model_torch import TorchBody
 
     rng = np.random.default_rng(6)
-    aa, transl, betas = random_pose((2, 3), seed=6), rng.normal(size=(2, 3, 3)), rng.normal(size=(3, 3))
+    aa, transl, betas = (
+        random_pose((2, 3), seed=6),
+        rng.normal(size=(2, 3, 3)),
+        rng.normal(size=(3, 3)),
+    )
     out = Body(toy_body_data).forward(aa, transl=transl, betas=betas)
     tb = TorchBody(toy_body_data, dtype=torch.float64)
     got = tb(torch.tensor(aa), torch.tensor(transl), torch.tensor(betas))
     for name in ("vertices", "joints", "transforms"):
-        # the brief asks <= 1e-6 in float64; the two agree to rounding
-        np.testing.assert_allclose(getattr(got, name).numpy(), getattr(out, name), atol=1e-12, rtol=0)
+        # the target is <= 1e-6 in float64; the two agree to rounding
+        np.testing.assert_allclose(
+            getattr(got, name).numpy(), getattr(out, name), atol=1e-12, rtol=0
+        )
     zero = tb(torch.zeros(NUM_JOINTS, 3, dtype=torch.float64))
     np.testing.assert_array_equal(zero.vertices.numpy(), toy_body_data.v_template)
-    np.testing.assert_allclose(tb.rest_joints(torch.tensor(betas)).numpy(), Body(toy_body_data).rest_joints(betas), atol=1e-12)
-    np.testing.assert_allclose(TorchBody(toy_body_data)(torch.tensor(aa, dtype=torch.float32)).vertices.numpy(),
-                               Body(toy_body_data).forward(aa).vertices, atol=2e-5)
+    np.testing.assert_allclose(
+        tb.rest_joints(torch.tensor(betas)).numpy(),
+        Body(toy_body_data).rest_joints(betas),
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(
+        TorchBody(toy_body_data)(torch.tensor(aa, dtype=torch.float32)).vertices.numpy(),
+        Body(toy_body_data).forward(aa).vertices,
+        atol=2e-5,
+    )
 
 
 def test_torch_gradients_finite_at_zero_pose(toy_body_data, torch):
@@ -268,7 +296,9 @@ def test_torch_gradcheck(toy_body_data, torch):
 
     tb = TorchBody(toy_body_data, dtype=torch.float64)
     aa = torch.tensor(random_pose((1,), seed=7, scale=0.3), requires_grad=True)
-    assert torch.autograd.gradcheck(lambda a: tb(a).vertices[..., ::16, :], (aa,), eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda a: tb(a).vertices[..., ::16, :], (aa,), eps=1e-6, atol=1e-5
+    )
 
 
 def test_torch_bad_input(toy_body_data, torch):

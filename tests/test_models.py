@@ -61,8 +61,11 @@ def npz_dir(tmp_path_factory):
     save_module(d / "prior.npz", _randomize(VPoserPrior(C.PriorConfig()), 0), {"note": "random"})
     cvae = _randomize(CVAENet(C.CVAEConfig()), 1)
     save_module(d / "cvae.npz", cvae)
-    save_module(d / "capfix.npz", _randomize(CapFixNet(C.CapFixConfig()), 2),
-                {"cvae_digest": load_weights(d / "cvae.npz").digest()})
+    save_module(
+        d / "capfix.npz",
+        _randomize(CapFixNet(C.CapFixConfig()), 2),
+        {"cvae_digest": load_weights(d / "cvae.npz").digest()},
+    )
     return d
 
 
@@ -75,10 +78,18 @@ def test_paper_shapes():
     assert net.dec_shared[0].in_features == 266
     assert net.enc_mu[0].out_features == 128 and net.enc_logvar[0].out_features == 128
     assert net.dec_shared[-2].out_features == cfg.shared_out == 128
-    assert (net.dec_theta[-1].out_features, net.dec_rot[-1].out_features, net.dec_transl[-1].out_features) == (138, 6, 3)
+    assert (
+        net.dec_theta[-1].out_features,
+        net.dec_rot[-1].out_features,
+        net.dec_transl[-1].out_features,
+    ) == (138, 6, 3)
     prior = C.PriorConfig()
     assert (prior.hidden, prior.latent, prior.num_joints) == (512, 32, 21)
-    for kind, module in (("prior", VPoserPrior(prior)), ("cvae", net), ("capfix", CapFixNet(C.CapFixConfig()))):
+    for kind, module in (
+        ("prior", VPoserPrior(prior)),
+        ("cvae", net),
+        ("capfix", CapFixNet(C.CapFixConfig())),
+    ):
         state = {k: tuple(v.shape) for k, v in module.state_dict().items()}
         assert state == expected_shapes(kind, module.config)
 
@@ -186,13 +197,25 @@ def test_weights_refused_with_clear_errors(npz_dir, tmp_path):
         load_weights(_rewrite(src, tmp_path / "v.npz", __format__=np.array("gnochi-weights/0")))
     with pytest.raises(ValueError, match=r"missing arrays \['dec_rot.0.bias'\]"):
         load_weights(_rewrite(src, tmp_path / "m.npz", **{"dec_rot.0.bias": None}))
-    with pytest.raises(ValueError, match=r"mismatched shapes.*dec_transl.2.weight: file \(3, 32\), config \(3, 64\)"):
-        load_weights(_rewrite(src, tmp_path / "s.npz", **{"dec_transl.2.weight": np.zeros((3, 32), np.float32)}))
+    with pytest.raises(
+        ValueError,
+        match=r"mismatched shapes.*dec_transl.2.weight: file \(3, 32\), config \(3, 64\)",
+    ):
+        load_weights(
+            _rewrite(
+                src, tmp_path / "s.npz", **{"dec_transl.2.weight": np.zeros((3, 32), np.float32)}
+            )
+        )
     with pytest.raises(ValueError, match="unexpected arrays"):
         load_weights(_rewrite(src, tmp_path / "u.npz", extra=np.zeros(3)))
     with pytest.raises(ValueError, match="holds cvae weights, but capfix weights were expected"):
         load_weights(src, "capfix")
-    bad_cfg = json.dumps({"latent": 64, **{k: v for k, v in C.config_to_dict(C.CVAEConfig()).items() if k != "latent"}})
+    bad_cfg = json.dumps(
+        {
+            "latent": 64,
+            **{k: v for k, v in C.config_to_dict(C.CVAEConfig()).items() if k != "latent"},
+        }
+    )
     with pytest.raises(ValueError, match="mismatched shapes"):
         load_weights(_rewrite(src, tmp_path / "c.npz", __config__=np.array(bad_cfg)))
     with pytest.raises(ValueError, match="NaN"):
@@ -258,7 +281,9 @@ def test_project_pose_keeps_root_and_hands(npz_dir):
     out = project_pose(aa, prior)
     assert out.shape == (3, 24, 3)
     np.testing.assert_array_equal(out[:, [0, 22, 23]], aa[:, [0, 22, 23]])
-    np.testing.assert_allclose(out[:, 1:22], prior.decode(prior.encode_mean(aa[:, 1:22])), atol=1e-9)
+    np.testing.assert_allclose(
+        out[:, 1:22], prior.decode(prior.encode_mean(aa[:, 1:22])), atol=1e-9
+    )
     assert project_pose(aa[0, 1:22], prior).shape == (21, 3)
     with pytest.raises(ValueError, match="24, 3"):
         project_pose(np.zeros((5, 3)), prior)
@@ -268,12 +293,12 @@ def test_project_pose_keeps_root_and_hands(npz_dir):
 def test_inference_imports_no_torch(npz_dir):
     code = f"""
 import sys, numpy as np
-from gnochi_core.models import load_models
+from gnochi_core.models.loader import load_models
 from gnochi_core.models.prior import project_pose, load_prior
 m = load_models({str(npz_dir)!r})
 c = np.zeros((23, 6)); c[:, 0] = 1; c[:, 3] = 1
 th, rot, tr = m.react(c, np.zeros((10, 128)))
-project_pose(np.zeros((24, 3)), load_prior({str(npz_dir / 'prior.npz')!r}))
+project_pose(np.zeros((24, 3)), load_prior({str(npz_dir / "prior.npz")!r}))
 m.prior.energy(np.zeros((21, 3)))
 bad = [k for k in sys.modules if k.split('.')[0] in ('torch', 'trimesh', 'igl', 'bpy', 'scipy')]
 print(bad)
@@ -308,4 +333,3 @@ def test_vposer_checkpoint_loader(tmp_path, monkeypatch):
     torch.save({"state_dict": {}, "hparams": C.PriorConfig()}, tmp_path / "pickled.ckpt")
     with pytest.raises(ValueError, match="weights_only=True"):
         load_vposer_checkpoint(tmp_path / "pickled.ckpt")
-

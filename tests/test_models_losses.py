@@ -61,7 +61,9 @@ def test_moments_rec_equals_dense_and_numpy_body(body_data):
     m32 = PairPoser(body_data, "moments")
     f = lambda x: np.asarray(x, np.float32)  # noqa: E731
     A32 = lambda th, rr, tr: m32.skin(m32.pose_r(T(f(th)), T(f(rr)), T(f(tr)))[0])  # noqa: E731
-    np.testing.assert_allclose(m32.rec_error(A32(th_a, rr_a, tr_a), A32(th_b, rr_b, tr_b)).numpy(), ref, rtol=1e-4)
+    np.testing.assert_allclose(
+        m32.rec_error(A32(th_a, rr_a, tr_a), A32(th_b, rr_b, tr_b)).numpy(), ref, rtol=1e-4
+    )
 
 
 def test_dense_subset_is_a_subset_mean(body_data):
@@ -98,7 +100,9 @@ def test_torch_capsule_distance_matches_numpy(body_data, dtype):
     T = lambda x: torch.as_tensor(x, dtype=dtype)  # noqa: E731
     G_c, _ = poser.pose_c(T(th))
     G_r, _ = poser.pose_r(T(thr), T(rr), T(tr))
-    D = _capsule_distance_fallback(poser.capsules(G_c), poser.cap_radii, poser.capsules(G_r), poser.cap_radii)
+    D = _capsule_distance_fallback(
+        poser.capsules(G_c), poser.cap_radii, poser.capsules(G_r), poser.cap_radii
+    )
     D_used = poser.capsule_distance(G_c, G_r)  # collision.capsules_torch when it exists
     caps = np.asarray(body_data.capsules)
     sa, ra = pose_capsules(caps, G_c.double().numpy())
@@ -113,7 +117,9 @@ def test_torch_capsule_distance_matches_numpy(body_data, dtype):
 def test_gradients_finite_at_degenerate_points():
     # parallel segments, touching segments, zero-length segments
     seg = torch.tensor([[[0.0, 0, 0], [1, 0, 0]], [[0.0, 0, 0], [0, 0, 0]]], dtype=torch.float64)
-    segb = torch.tensor([[[0.0, 0.1, 0], [1, 0.1, 0]], [[0.0, 0, 0], [0, 0, 0]]], dtype=torch.float64)
+    segb = torch.tensor(
+        [[[0.0, 0.1, 0], [1, 0.1, 0]], [[0.0, 0, 0], [0, 0, 0]]], dtype=torch.float64
+    )
     seg.requires_grad_()
     segb.requires_grad_()
     rad = torch.tensor([0.05, 0.05], dtype=torch.float64)
@@ -144,7 +150,9 @@ def test_collision_loss_norms():
             D.requires_grad_(True)
             loss = collision_loss(D, D_T, norm)
             want = depth if norm == "l2" else depth**2
-            assert float(loss.detach()) == pytest.approx(want, rel=1e-6, abs=2e-6)  # l2: safe_norm eps
+            assert float(loss.detach()) == pytest.approx(
+                want, rel=1e-6, abs=2e-6
+            )  # l2: safe_norm eps
             loss.sum().backward()
             grads[norm] = float(-D.grad[0, 3, 5])
         assert grads["l2"] == pytest.approx(1.0, rel=1e-4)

@@ -93,7 +93,9 @@ def test_mesh_watertight_volume_height(data):
     f = data.faces
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
-    assert (counts == 2).all(), "every edge must be shared by exactly two faces (watertight, manifold)"
+    assert (counts == 2).all(), (
+        "every edge must be shared by exactly two faces (watertight, manifold)"
+    )
     # consistently oriented: each directed edge appears once
     directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
     assert len(np.unique(directed, axis=0)) == len(directed)

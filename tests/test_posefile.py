@@ -9,11 +9,9 @@ import numpy as np
 import pytest
 
 from gnochi_core.body.skeleton import JOINT_NAMES
-from gnochi_core.data.posefile import (
+from gnochi_core.io.posefile import (
     PAIR_FORMAT,
     POSE_FORMAT,
-    Pair,
-    Pose,
     pair_to_dict,
     parse_pair,
     parse_pose,
@@ -23,6 +21,7 @@ from gnochi_core.data.posefile import (
     write_pair,
     write_pose,
 )
+from gnochi_core.pose import Pair, Pose
 
 
 def _pose(seed=0, body="open") -> Pose:
@@ -40,8 +39,12 @@ def _write(path: Path, obj) -> Path:
 
 
 def _pose_dict(**kw):
-    d = {"format": POSE_FORMAT, "body": "open", "axis_angle": [[0.0, 0.0, 0.0]] * 24,
-         "transl": [0.0, 0.9, 0.0]}  # fmt: skip
+    d = {
+        "format": POSE_FORMAT,
+        "body": "open",
+        "axis_angle": [[0.0, 0.0, 0.0]] * 24,
+        "transl": [0.0, 0.9, 0.0],
+    }
     d.update(kw)
     return {k: v for k, v in d.items() if v is not None}
 
@@ -95,9 +98,12 @@ def test_pair_json_layout(tmp_path):
     assert raw["format"] == PAIR_FORMAT and raw["body"] == "open"
     assert raw["a"]["format"] == POSE_FORMAT and len(raw["b"]["axis_angle"]) == 24
     # inner poses may be minimal
-    minimal = {"format": PAIR_FORMAT, "body": "open",
-               "a": {"axis_angle": [[0, 0, 0]] * 24, "transl": [0, 0, 0]},
-               "b": {"axis_angle": {"head": [0.1, 0, 0]}, "transl": [1, 0, 0]}}  # fmt: skip
+    minimal = {
+        "format": PAIR_FORMAT,
+        "body": "open",
+        "a": {"axis_angle": [[0, 0, 0]] * 24, "transl": [0, 0, 0]},
+        "b": {"axis_angle": {"head": [0.1, 0, 0]}, "transl": [1, 0, 0]},
+    }
     pair = parse_pair(minimal)
     assert pair.b.axis_angle[JOINT_NAMES.index("head"), 0] == 0.1
     assert parse_pair(pair_to_dict(pair)) == pair
@@ -249,14 +255,22 @@ def test_bad_pairs(tmp_path):
 
 
 def test_bad_npz(tmp_path):
-    np.savez(tmp_path / "v2.npz", format=np.array("gnochi-pose/2"), axis_angle=np.zeros((24, 3)),
-             transl=np.zeros(3))  # fmt: skip
+    np.savez(
+        tmp_path / "v2.npz",
+        format=np.array("gnochi-pose/2"),
+        axis_angle=np.zeros((24, 3)),
+        transl=np.zeros(3),
+    )
     with pytest.raises(
         ValueError, match="'gnochi-pose/2' is not supported; expected gnochi-pose/1"
     ):
         read_pose(tmp_path / "v2.npz")
-    np.savez(tmp_path / "shape.npz", format=np.array(POSE_FORMAT), axis_angle=np.zeros((22, 3)),
-             transl=np.zeros(3))  # fmt: skip
+    np.savez(
+        tmp_path / "shape.npz",
+        format=np.array(POSE_FORMAT),
+        axis_angle=np.zeros((22, 3)),
+        transl=np.zeros(3),
+    )
     with pytest.raises(
         ValueError, match=r"shape\.npz: axis_angle must have shape \(24, 3\), got \(22, 3\)"
     ):
@@ -269,8 +283,12 @@ def test_bad_npz(tmp_path):
     np.savez(tmp_path / "notransl.npz", format=np.array(POSE_FORMAT), axis_angle=np.zeros((24, 3)))
     with pytest.raises(ValueError, match="missing field 'transl'"):
         read_pose(tmp_path / "notransl.npz")
-    np.savez(tmp_path / "obj.npz", format=np.array(POSE_FORMAT),
-             axis_angle=np.array([None] * 72, dtype=object).reshape(24, 3), transl=np.zeros(3))  # fmt: skip
+    np.savez(
+        tmp_path / "obj.npz",
+        format=np.array(POSE_FORMAT),
+        axis_angle=np.array([None] * 72, dtype=object).reshape(24, 3),
+        transl=np.zeros(3),
+    )
     with pytest.raises(ValueError, match="without pickles"):
         read_pose(tmp_path / "obj.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
@@ -301,7 +319,7 @@ def test_writes_are_atomic(tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr("gnochi_core.util.os.replace", boom)
+    monkeypatch.setattr("gnochi_core.util.files.os.replace", boom)
     with pytest.raises(RuntimeError):
         write_pose(path, _pose(9))
     assert path.read_text() == before

@@ -5,14 +5,14 @@ import pytest
 
 from gnochi_core.body.model import Body
 from gnochi_core.body.registry import load_body_data
-from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from gnochi_core.data.relative import (
+from gnochi_core.body.relative import (
     features_to_pose,
     from_relative,
     pose_features,
     relative_poses,
     to_relative,
 )
+from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +36,10 @@ def test_relative_mesh_is_rigid_image_of_world(body):
     for i in range(3):
         Rc = axis_angle_to_matrix(aa_c[i, 0])
         oc = p0 + tc[i]
-        for aw, tw, arel, trel in ((aa_c[i], tc[i], ac[i], tcr[i]), (aa_r[i], tr[i], ar[i], trr[i])):
+        for aw, tw, arel, trel in (
+            (aa_c[i], tc[i], ac[i], tcr[i]),
+            (aa_r[i], tr[i], ar[i], trr[i]),
+        ):
             vw = body.forward(aw, tw).vertices
             vr = body.forward(arel, trel).vertices
             np.testing.assert_allclose((vw - oc) @ Rc, vr, atol=1e-9)

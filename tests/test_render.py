@@ -42,19 +42,22 @@ def capsule(a, b, radius, seg=44, rings=24):
     T, P = np.meshgrid(th, ph, indexing="ij")
     y = radius * np.cos(T) + np.where(T < np.pi / 2, length / 2, -length / 2)
     ring = np.stack([radius * np.sin(T) * np.sin(P), y, radius * np.sin(T) * np.cos(P)], -1)
-    v = np.concatenate([[[0, radius + length / 2, 0]], ring.reshape(-1, 3),
-                        [[0, -radius - length / 2, 0]]])
+    v = np.concatenate(
+        [[[0, radius + length / 2, 0]], ring.reshape(-1, 3), [[0, -radius - length / 2, 0]]]
+    )
     j = np.arange(seg)
     jn = (j + 1) % seg
     i = np.arange(rings - 2)[:, None]
     p, q = 1 + i * seg + j, 1 + i * seg + jn
     base, last = 1 + (rings - 2) * seg, len(v) - 1
-    f = np.concatenate([
-        np.stack([np.zeros(seg, int), 1 + j, 1 + jn], 1),
-        np.stack([p, p + seg, q + seg], -1).reshape(-1, 3),
-        np.stack([p, q + seg, q], -1).reshape(-1, 3),
-        np.stack([np.full(seg, last), base + jn, base + j], 1),
-    ])
+    f = np.concatenate(
+        [
+            np.stack([np.zeros(seg, int), 1 + j, 1 + jn], 1),
+            np.stack([p, p + seg, q + seg], -1).reshape(-1, 3),
+            np.stack([p, q + seg, q], -1).reshape(-1, 3),
+            np.stack([np.full(seg, last), base + jn, base + j], 1),
+        ]
+    )
     yv = axis / length if length > 1e-9 else np.array([0.0, 1.0, 0.0])
     helper = np.array([1.0, 0, 0]) if abs(yv[0]) < 0.9 else np.array([0, 0, 1.0])
     xv = np.cross(yv, helper)
@@ -66,15 +69,22 @@ def capsule(a, b, radius, seg=44, rings=24):
 def stick_figure(reach=0.0, seg=44, rings=24):
     """A 1.69 m capsule person (about 28k triangles): feet on y = 0, facing +Z, left = +X.
     reach: 0 = T-pose arms, 1 = arms straight forward."""
-    parts = [((0, 1.58, 0), (0, 1.58, 0), 0.11), ((0, 1.40, 0), (0, 1.50, 0), 0.05),
-             ((0, 1.00, 0), (0, 1.32, 0), 0.16), ((0, 0.90, 0), (0, 0.95, 0), 0.15)]
+    parts = [
+        ((0, 1.58, 0), (0, 1.58, 0), 0.11),
+        ((0, 1.40, 0), (0, 1.50, 0), 0.05),
+        ((0, 1.00, 0), (0, 1.32, 0), 0.16),
+        ((0, 0.90, 0), (0, 0.95, 0), 0.15),
+    ]
     for s in (1, -1):
         sh = np.array([s * 0.20, 1.38, 0.0])
         d = np.array([s * np.cos(reach * np.pi / 2), 0, np.sin(reach * np.pi / 2)])
-        parts += [(sh, sh + 0.28 * d, 0.05), (sh + 0.28 * d, sh + 0.54 * d, 0.04),
-                  ((s * 0.10, 0.88, 0), (s * 0.11, 0.50, 0), 0.07),
-                  ((s * 0.11, 0.48, 0), (s * 0.11, 0.10, -0.02), 0.055),
-                  ((s * 0.11, 0.05, -0.03), (s * 0.11, 0.05, 0.14), 0.045)]
+        parts += [
+            (sh, sh + 0.28 * d, 0.05),
+            (sh + 0.28 * d, sh + 0.54 * d, 0.04),
+            ((s * 0.10, 0.88, 0), (s * 0.11, 0.50, 0), 0.07),
+            ((s * 0.11, 0.48, 0), (s * 0.11, 0.10, -0.02), 0.055),
+            ((s * 0.11, 0.05, -0.03), (s * 0.11, 0.05, 0.14), 0.045),
+        ]
     vs, fs, off = [], [], 0
     for a, b, r in parts:
         v, f = capsule(a, b, r, seg, rings)
@@ -115,17 +125,20 @@ def pair():
     """Two people facing each other 0.55 m apart: C (purple, T-pose), R (green, reaching)."""
     v, f = stick_figure(0.0)
     v2, f2 = stick_figure(0.8)
-    return [{"vertices": v, "faces": f, "color": PURPLE, "name": "C"},
-            {"vertices": turn_y(v2, 180, (0.1, 0, 0.55)), "faces": f2, "color": GREEN,
-             "name": "R"}]
+    return [
+        {"vertices": v, "faces": f, "color": PURPLE, "name": "C"},
+        {"vertices": turn_y(v2, 180, (0.1, 0, 0.55)), "faces": f2, "color": GREEN, "name": "R"},
+    ]
 
 
 @pytest.fixture(scope="module")
 def sphere_and_box():
     sv, sf = capsule((-0.35, 1.0, 0), (-0.35, 1.0, 0), 0.3, seg=64, rings=32)
     bv, bf = box((0.05, 0.0, -0.25), (0.55, 1.7, 0.25))
-    return [{"vertices": sv, "faces": sf, "color": PURPLE, "name": "sphere"},
-            {"vertices": bv, "faces": bf, "color": (0.9, 0.55, 0.2), "name": "box"}]
+    return [
+        {"vertices": sv, "faces": sf, "color": PURPLE, "name": "sphere"},
+        {"vertices": bv, "faces": bf, "color": (0.9, 0.55, 0.2), "name": "box"},
+    ]
 
 
 def _signed_volume(v, f):
@@ -169,10 +182,10 @@ def test_glb_structure(sphere_and_box):
     assert (magic, version, total) == (0x46546C67, 2, len(data))
     jlen, jtype = struct.unpack("<II", data[12:20])
     assert jtype == 0x4E4F534A and jlen % 4 == 0
-    doc = json.loads(data[20:20 + jlen])
-    blen, btype = struct.unpack("<II", data[20 + jlen:28 + jlen])
+    doc = json.loads(data[20 : 20 + jlen])
+    blen, btype = struct.unpack("<II", data[20 + jlen : 28 + jlen])
     assert btype == 0x004E4942 and blen == doc["buffers"][0]["byteLength"] and blen % 4 == 0
-    binary = data[28 + jlen:]
+    binary = data[28 + jlen :]
     assert len(doc["nodes"]) == len(doc["meshes"]) == len(doc["materials"]) == 2
     for mesh, src in zip(doc["meshes"], sphere_and_box, strict=True):
         prim = mesh["primitives"][0]
@@ -257,8 +270,11 @@ def test_depth_order(sphere_and_box):
 
 
 def test_open_mesh_seen_from_behind_is_lit():
-    quad = {"vertices": np.array([[0, 0, 0], [1, 0, 0], [1, 1.7, 0], [0, 1.7, 0]], float),
-            "faces": np.array([[0, 1, 2], [0, 2, 3]]), "color": GREEN}  # front faces +Z
+    quad = {
+        "vertices": np.array([[0, 0, 0], [1, 0, 0], [1, 1.7, 0], [0, 1.7, 0]], float),
+        "faces": np.array([[0, 1, 2], [0, 2, 3]]),
+        "color": GREEN,
+    }  # front faces +Z
     front = render_meshes([quad], 64, 96, "front", floor=False, outline=False)
     back = render_meshes([quad], 64, 96, "back", floor=False, outline=False)
     assert _object_mask(front).mean() > 0.3 and _object_mask(back).mean() > 0.3
@@ -282,8 +298,9 @@ def test_pair_render_speed_and_look(tmp_path, pair):
     t = time.perf_counter()
     img = render_meshes(pair)
     seconds = time.perf_counter() - t
-    logging.getLogger(__name__).info("numpy render of 2 x %d triangles at 512x768: %.2fs",
-                                     len(pair[0]["faces"]), seconds)
+    logging.getLogger(__name__).info(
+        "numpy render of 2 x %d triangles at 512x768: %.2fs", len(pair[0]["faces"]), seconds
+    )
     assert seconds < 6.0  # about 0.3 s on one core; the bound only catches a pathology
     assert img.shape == (768, 512, 3)
     # the floor is drawn below the bodies, light grey, darker under the feet (shadow)
@@ -311,8 +328,7 @@ def test_png_is_valid(tmp_path):
     back = mpimg.imread(path)
     np.testing.assert_array_equal(np.round(back[..., :3] * 255).astype(np.uint8), img)
     grey = write_png(tmp_path / "g.png", img[..., 0])
-    np.testing.assert_array_equal(np.round(mpimg.imread(grey) * 255).astype(np.uint8),
-                                  img[..., 0])
+    np.testing.assert_array_equal(np.round(mpimg.imread(grey) * 255).astype(np.uint8), img[..., 0])
     with pytest.raises(ValueError):
         write_png(tmp_path / "bad.png", np.zeros((4, 4, 2), np.uint8))
 
@@ -342,14 +358,14 @@ def test_font_glyphs():
         assert g.shape == (GLYPH_H, GLYPH_W), ch
     m = text_mask("C+R 12", scale=2)
     assert m.shape == (14, 2 * (6 * 5 + 5))
-    assert m.any() and not m[:, 2 * 17:2 * 24].any()  # the space is blank
+    assert m.any() and not m[:, 2 * 17 : 2 * 24].any()  # the space is blank
 
 
 def test_grid_of_scenes(pair):
     scenes = [pair, pair[:1], pair[1:]]
     sheet = render_grid(scenes, ncols=2, cell=(96, 144), labels=["PAIR", "C", "R 1"])
     assert sheet.shape == (2 * 144 + 2, 2 * 96 + 2, 3)
-    assert np.all(sheet[144 + 2:, 96 + 2:] == 255)  # the empty fourth cell
+    assert np.all(sheet[144 + 2 :, 96 + 2 :] == 255)  # the empty fourth cell
     label = sheet[4:22, 4:60]
     assert (label < 100).all(axis=-1).any()  # dark label ink
     shared = render_grid(scenes, ncols=3, cell=(96, 144), shared_camera=True)
@@ -359,11 +375,12 @@ def test_grid_of_scenes(pair):
 
 
 def test_import_loads_numpy_only():
-    code = ("import sys, gnochi_core.render\n"
-            "heavy = {'bpy', 'trimesh', 'torch', 'matplotlib', 'PIL', 'mathutils'}\n"
-            "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys, gnochi_core.render\n"
+        "heavy = {'bpy', 'trimesh', 'torch', 'matplotlib', 'PIL', 'mathutils'}\n"
+        "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
 
@@ -380,8 +397,7 @@ def test_blender_workbench_matches_numpy(tmp_path, pair):
     assert ok, why
     t = time.perf_counter()
     path = render_with_blender(pair, tmp_path / "pair.png", 256, 384, "three_quarter")
-    logging.getLogger(__name__).info("blender workbench 256x384: %.2fs",
-                                     time.perf_counter() - t)
+    logging.getLogger(__name__).info("blender workbench 256x384: %.2fs", time.perf_counter() - t)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(tmp_path.glob(".*"))
     img = mpimg.imread(path)[..., :3]

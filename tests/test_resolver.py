@@ -1,4 +1,4 @@
-"""The SDF penalty resolver (paper §3.2): kinematics, CG, the resolve itself, CLI, bad input."""
+"""The SDF penalty resolver (paper 3.2): kinematics, CG, the resolve itself, CLI, bad input."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from gnochi_core.body.rotations import axis_angle_to_matrix
-from gnochi_core.collision.resolver_cg import conjugate_gradient, conjugate_gradient_reference
-from gnochi_core.collision.resolver_kinematics import (
+from gnochi_core.collision.resolver.cg import conjugate_gradient, conjugate_gradient_reference
+from gnochi_core.collision.resolver.kinematics import (
     apply_increment,
     joint_points,
     kinetic_metric,
@@ -55,7 +55,9 @@ def test_lbs_jacobian_matches_finite_differences(model, seed):
     v, G, A = model.pose(R, t)
     rng = np.random.default_rng(10 + seed)
     idx = rng.choice(len(v), 200, replace=False)
-    arms = vertex_arms(joint_points(A, model.rest_vertices[idx]), model.weights[idx], G[:, :3, 3], model.sub)
+    arms = vertex_arms(
+        joint_points(A, model.rest_vertices[idx]), model.weights[idx], G[:, :3, 3], model.sub
+    )
     jac = point_jacobians(arms)  # (n, 3, 75)
     eps = 1e-6
     dq = rng.normal(size=75)
@@ -66,7 +68,9 @@ def test_lbs_jacobian_matches_finite_differences(model, seed):
     # the scalar rows n . J are the same Jacobian projected on normals
     n = rng.normal(size=(len(idx), 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    np.testing.assert_allclose(normal_rows(arms, n) @ dq, np.einsum("nc,nc->n", n, jac @ dq), atol=1e-12)
+    np.testing.assert_allclose(
+        normal_rows(arms, n) @ dq, np.einsum("nc,nc->n", n, jac @ dq), atol=1e-12
+    )
 
 
 def test_increment_keeps_bone_lengths_and_is_a_rotation(model):
@@ -75,14 +79,18 @@ def test_increment_keeps_bone_lengths_and_is_a_rotation(model):
     _, G, _ = model.pose(R, t)
     dq = np.random.default_rng(4).normal(0.0, 0.3, 75)  # large, well beyond linear
     R2, t2 = apply_increment(R, G[:, :3, :3], t, dq, model.parents)
-    np.testing.assert_allclose(R2 @ np.swapaxes(R2, -1, -2), np.broadcast_to(np.eye(3), R2.shape), atol=1e-12)
+    np.testing.assert_allclose(
+        R2 @ np.swapaxes(R2, -1, -2), np.broadcast_to(np.eye(3), R2.shape), atol=1e-12
+    )
     np.testing.assert_allclose(np.linalg.det(R2), 1.0, atol=1e-12)
     _, G2, _ = model.pose(R2, t2)
     par = model.parents[1:]
     bone = np.linalg.norm(G[1:, :3, 3] - G[par, :3, 3], axis=1)
     bone2 = np.linalg.norm(G2[1:, :3, 3] - G2[par, :3, 3], axis=1)
     np.testing.assert_allclose(bone2, bone, atol=1e-12)
-    np.testing.assert_allclose(G2[0, :3, 3], G[0, :3, 3] + dq[72:], atol=1e-12)  # root turns in place
+    np.testing.assert_allclose(
+        G2[0, :3, 3], G[0, :3, 3] + dq[72:], atol=1e-12
+    )  # root turns in place
 
 
 def test_subtree_and_kinetic_metric(model):
@@ -91,7 +99,9 @@ def test_subtree_and_kinetic_metric(model):
     aa, t = _random_pose(5, 0.2)
     v, G, A = model.pose(axis_angle_to_matrix(aa), t)
     idx = np.arange(0, len(v), 7)
-    arms = vertex_arms(joint_points(A, model.rest_vertices[idx]), model.weights[idx], G[:, :3, 3], model.sub)
+    arms = vertex_arms(
+        joint_points(A, model.rest_vertices[idx]), model.weights[idx], G[:, :3, 3], model.sub
+    )
     M = kinetic_metric(arms)
     np.testing.assert_allclose(M, M.T, atol=1e-12)
     assert np.linalg.eigvalsh(M).min() > -1e-12
@@ -117,7 +127,7 @@ def test_cg_matches_dense_solve(dtype):
 # ----------------------------------------------------------------------------- resolving
 @pytest.fixture(scope="module")
 def cases(body):
-    from gnochi_core.collision.resolver_cases import make_resolve_cases
+    from gnochi_core.bench.resolver_cases import make_resolve_cases
 
     return make_resolve_cases(body, n=N_PAIRS, seed=0)
 
@@ -125,8 +135,8 @@ def cases(body):
 @pytest.fixture(scope="module")
 def resolved(body, cases):
     """Every test pair resolved once: (name, pair, out, result, before, after)."""
-    from gnochi_core.collision.resolver import resolve_pair
-    from gnochi_core.collision.resolver_check import pair_checker
+    from gnochi_core.collision.metrics.check import pair_checker
+    from gnochi_core.collision.resolver.solver import resolve_pair
 
     check = pair_checker(body)
     out = []
@@ -149,9 +159,11 @@ def test_cases_interpenetrate(resolved):
 def test_resolved_pairs_are_free_and_touching(resolved):
     rows = []
     for name, _, _, r, before, after in resolved:
-        rows.append(f"{name}: inter {before['inter_cm3']:.1f} -> {after['inter_cm3']:.2f} cm3, "
-                    f"min dist {100 * before['min_distance_m']:.2f} -> "
-                    f"{100 * after['min_distance_m']:.2f} cm, {r.steps} steps, {r.seconds:.3f} s")  # fmt: skip
+        rows.append(
+            f"{name}: inter {before['inter_cm3']:.1f} -> {after['inter_cm3']:.2f} cm3, "
+            f"min dist {100 * before['min_distance_m']:.2f} -> "
+            f"{100 * after['min_distance_m']:.2f} cm, {r.steps} steps, {r.seconds:.3f} s"
+        )
         assert after["inter_cm3"] <= 1.0, rows[-1]
         if before["contact"]:
             assert after["min_distance_m"] <= 0.01, rows[-1]
@@ -160,7 +172,7 @@ def test_resolved_pairs_are_free_and_touching(resolved):
 
 @pytest.mark.slow
 def test_joint_rotation_change_is_small(resolved):
-    from gnochi_core.collision.resolver import joint_rotation_change
+    from gnochi_core.collision.resolver.solver import joint_rotation_change
 
     changes = []
     for _, pair, out, _, _, _ in resolved:
@@ -170,13 +182,15 @@ def test_joint_rotation_change_is_small(resolved):
             assert np.all(np.isfinite(q.axis_angle)) and np.all(np.isfinite(q.transl))
     mean_deg = float(np.degrees(np.mean(changes)))
     log.info("mean joint rotation change over %d bodies: %.2f deg", len(changes), mean_deg)
-    print(f"\nresolver: mean joint rotation change {mean_deg:.2f} deg "
-          f"(max per body {np.degrees(np.max(changes)):.2f} deg)")
+    print(
+        f"\nresolver: mean joint rotation change {mean_deg:.2f} deg "
+        f"(max per body {np.degrees(np.max(changes)):.2f} deg)"
+    )
     assert mean_deg < 5.0
 
 
 def test_free_pair_is_untouched(body):
-    from gnochi_core.collision.resolver import resolve_poses
+    from gnochi_core.collision.resolver.solver import resolve_poses
 
     aa = np.zeros((24, 3))
     r = resolve_poses(body, aa, np.zeros(3), aa, np.array([2.0, 0.0, 0.0]))
@@ -186,8 +200,8 @@ def test_free_pair_is_untouched(body):
 
 
 def test_fixed_body_stays_put(body, cases):
-    from gnochi_core.collision.resolver import resolve_pair
-    from gnochi_core.collision.resolver_check import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.collision.resolver.solver import resolve_pair
 
     _, pair = cases[1]
     out, r = resolve_pair(body, pair, fixed=("a",))
@@ -200,7 +214,7 @@ def test_fixed_body_stays_put(body, cases):
 
 
 def test_bad_arrays_are_rejected(body):
-    from gnochi_core.collision.resolver import ResolverConfig, resolve_poses
+    from gnochi_core.collision.resolver.solver import ResolverConfig, resolve_poses
 
     aa = np.zeros((24, 3))
     bad = aa.copy()
@@ -223,7 +237,7 @@ def _write(path, obj):
 
 def test_cli_resolve_json(tmp_path, cases, capsys):
     from gnochi_core.cli.main import main
-    from gnochi_core.data.posefile import read_pair, write_pair
+    from gnochi_core.io.posefile import read_pair, write_pair
 
     src = write_pair(tmp_path / "p.json", cases[3][1])
     dst = tmp_path / "q.json"
@@ -241,7 +255,7 @@ def test_cli_resolve_json(tmp_path, cases, capsys):
 @pytest.mark.parametrize("kind", ["format", "nan", "missing", "pose_file", "not_json"])
 def test_cli_rejects_bad_pair(tmp_path, cases, capsys, kind):
     from gnochi_core.cli.main import main
-    from gnochi_core.data.posefile import pair_to_dict
+    from gnochi_core.io.posefile import pair_to_dict
 
     good = pair_to_dict(cases[3][1])
     if kind == "format":
@@ -265,7 +279,7 @@ def test_cli_rejects_bad_pair(tmp_path, cases, capsys, kind):
 
 
 def test_bench_resolve_small(cases):
-    from gnochi_core.collision.resolver_bench import bench_resolve
+    from gnochi_core.bench.resolver import bench_resolve
 
     fig = bench_resolve(1, baseline=True, cases=[cases[3]])  # a shallow pair: quick even unculled
     for key in ("median", "unit", "baseline", "baseline_median", "ratio", "steps_median", "pairs"):
@@ -277,19 +291,21 @@ def test_bench_resolve_small(cases):
 def _forearm_in_chest(body):
     """reach_forward with the right forearm folded back through the chest (~100 cm³)."""
     from gnochi_core.body.rotations import matrix_to_axis_angle
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
 
     aa = np.array(resolve_pose("reach_forward").axis_angle)
     Rw = body.forward(aa).transforms[:, :3, :3]
-    aa[19] = matrix_to_axis_angle(Rw[17].T @ axis_angle_to_matrix(np.array([0.0, 2.2, 0.0])) @ Rw[19])
+    aa[19] = matrix_to_axis_angle(
+        Rw[17].T @ axis_angle_to_matrix(np.array([0.0, 2.2, 0.0])) @ Rw[19]
+    )
     return aa
 
 
 def test_self_intersection_is_resolved(body):
-    from gnochi_core.collision.resolver import resolve_poses
-    from gnochi_core.collision.resolver_check import check_pair
-    from gnochi_core.collision.resolver_sdf import fast_available
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.collision.resolver.sdf import fast_available
+    from gnochi_core.collision.resolver.solver import resolve_poses
+    from gnochi_core.pose import Pose
 
     if not fast_available(body):
         pytest.skip("self-intersection needs the numpy part SDF grids")
@@ -305,8 +321,8 @@ def test_self_intersection_is_resolved(body):
 
 def test_exact_sdf_path(body, cases):
     """sdf='exact' (libigl) resolves too; its answers agree with the grids near the skin."""
-    from gnochi_core.collision.resolver import resolve_pair
-    from gnochi_core.collision.resolver_check import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.collision.resolver.solver import resolve_pair
 
     _, pair = cases[3]
     out, r = resolve_pair(body, pair, sdf="exact")
@@ -319,8 +335,8 @@ def test_exact_sdf_path(body, cases):
 def test_rigid_sdf_path(body, cases):
     """sdf='rigid' (the grids as rigid parts, the builder's choice) resolves the same cases
     to the exact filter's bound: exact Inter <= 1 cm³ on nearly all, and contact kept."""
-    from gnochi_core.collision.resolver import resolve_pair
-    from gnochi_core.collision.resolver_check import check_pair
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.collision.resolver.solver import resolve_pair
 
     ok = 0
     for _, pair in cases[:8]:
@@ -336,7 +352,8 @@ def test_rigid_query_is_the_union_of_rigid_parts(body):
     agrees with the exact walk away from the blend zones: on points within ~2 cm of the skin
     of a random pose (0.3 rad per joint) half agree exactly and three quarters within 2 mm;
     near strongly bent joints it is centimetres off (95th percentile ~1.7 cm)."""
-    from gnochi_core.collision.sdf_fast import load_part_sdf, sdf_naive_min
+    from gnochi_core.collision.sdf.asset import load_part_sdf
+    from gnochi_core.collision.sdf.fast import sdf_naive_min
 
     sdf = load_part_sdf()
     rng = np.random.default_rng(3)
@@ -359,14 +376,14 @@ def test_fast_refine_path_is_numpy_only():
         import numpy as np
         from gnochi_core.body.model import Body
         from gnochi_core.body.registry import load_body_data
-        from gnochi_core.collision.resolver import resolve_poses
-        from gnochi_core.collision.resolver_cases import make_resolve_cases
-        from gnochi_core.collision.sdf_fast import load_part_sdf
+        from gnochi_core.collision.resolver.solver import resolve_poses
+        from gnochi_core.bench.resolver_cases import make_resolve_cases
+        from gnochi_core.collision.sdf.asset import load_part_sdf
         body = Body(load_body_data("open"))
         name, pair = make_resolve_cases(body, n=4)[3]
         r = resolve_poses(body, pair.a.axis_angle, pair.a.transl, pair.b.axis_angle,
                           pair.b.transl, fixed=("a",), sdf=load_part_sdf())
-        assert np.array_equal(r.aa_a, pair.a.axis_angle) and r.converged and r.steps > 0, r.summary()
+        assert np.array_equal(r.axis_angle_a, pair.a.axis_angle) and r.converged and r.steps > 0, r.summary()
         r2 = resolve_poses(body, pair.a.axis_angle, pair.a.transl, pair.b.axis_angle,
                            pair.b.transl, fixed="a", sdf="auto")
         assert r2.converged

@@ -9,12 +9,12 @@ import pytest
 
 from gnochi_core.body import kinematics as K
 from gnochi_core.body.rotations import axis_angle_to_matrix
-from gnochi_core.util import cross3, put_rows, sum3
+from gnochi_core.util.arrays import cross3, put_rows, sum3
 
 
 @pytest.fixture(scope="module")
 def part_sdf():
-    from gnochi_core.collision.sdf_fast import load_part_sdf
+    from gnochi_core.collision.sdf.asset import load_part_sdf
 
     return load_part_sdf()
 
@@ -45,7 +45,7 @@ def test_row_helpers_are_numpy_bit_for_bit(dtype):
 
 
 def test_cg_norm_is_linalg_norm():
-    from gnochi_core.collision.resolver_cg import _norm
+    from gnochi_core.collision.resolver.cg import _norm
 
     rng = np.random.default_rng(1)
     for _ in range(2000):
@@ -100,9 +100,9 @@ def test_capsule_distances_match_reference(open_body_model):
 
 # ------------------------------------------------------------------- batched rigid SDF
 def _rigid_reference(sdf, posed, P, mask):
-    """The per-part loop `_query` ran for blend=False: a later part replaces an earlier
-    answer only when strictly smaller; gradients turned to the world and normalized."""
-    from gnochi_core.collision.sdf_kernels import trilinear
+    """The rigid (blend=False) query as a plain per-part loop: a later part replaces an
+    earlier answer only when strictly smaller; gradients turned to the world and normalized."""
+    from gnochi_core.collision.sdf.kernels import trilinear
 
     n = len(P)
     val = np.full(n, sdf.far, dtype=np.float32)

@@ -1,4 +1,4 @@
-"""Retargeting between rigs and SMPL's 24 joints, and bone-map presets (gnochi_core.data)."""
+"""Retargeting between rigs and SMPL's 24 joints, and bone-map presets (gnochi_core.rig)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import axis_angle_to_matrix
 from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS, mirror_index
-from gnochi_core.data.bone_maps import (
+from gnochi_core.rig.bone_maps import (
     PRESETS,
     check_bone_map,
     detect_bone_map,
@@ -20,18 +20,9 @@ from gnochi_core.data.bone_maps import (
     read_bone_map,
     write_bone_map,
 )
-from gnochi_core.data.retarget import (
-    Retargeter,
-    Rig,
-    basis_to_world,
-    blender_to_gnochi,
-    gnochi_to_blender,
-    retarget_from_smpl,
-    retarget_to_smpl,
-    smpl_pose_world,
-    smpl_rig,
-    world_to_basis,
-)
+from gnochi_core.rig.frames import blender_to_gnochi, gnochi_to_blender
+from gnochi_core.rig.retarget import Retargeter, retarget_from_smpl, retarget_to_smpl
+from gnochi_core.rig.skeleton import Rig, basis_to_world, smpl_pose_world, smpl_rig, world_to_basis
 
 J = JOINT_INDEX
 
@@ -73,19 +64,38 @@ def _make_rig(bones, rng, *, unit=1.0) -> Rig:
             d = heads[i] - heads[p] if p is not None else np.array([0, 1.0, 0])
             d = d if np.linalg.norm(d) > 1e-9 else np.array([0, 1.0, 0])
             tails[i] = heads[i] + 0.08 * unit * d / np.linalg.norm(d)
-    rots = np.stack([_blender_frame(h, t, rng.uniform(-np.pi, np.pi)) for h, t in zip(heads, tails)])
+    rots = np.stack(
+        [_blender_frame(h, t, rng.uniform(-np.pi, np.pi)) for h, t in zip(heads, tails)]
+    )
     return Rig.from_heads(names, [b[1] for b in bones], heads, rots, tails=tails)
 
 
 MIXAMO = {
-    "pelvis": "Hips", "spine1": "Spine", "spine2": "Spine1", "spine3": "Spine2", "neck": "Neck",
-    "head": "Head", "left_hip": "LeftUpLeg", "right_hip": "RightUpLeg", "left_knee": "LeftLeg",
-    "right_knee": "RightLeg", "left_ankle": "LeftFoot", "right_ankle": "RightFoot",
-    "left_foot": "LeftToeBase", "right_foot": "RightToeBase", "left_collar": "LeftShoulder",
-    "right_collar": "RightShoulder", "left_shoulder": "LeftArm", "right_shoulder": "RightArm",
-    "left_elbow": "LeftForeArm", "right_elbow": "RightForeArm", "left_wrist": "LeftHand",
-    "right_wrist": "RightHand", "left_hand": "LeftHandMiddle1", "right_hand": "RightHandMiddle1",
-}  # fmt: skip
+    "pelvis": "Hips",
+    "spine1": "Spine",
+    "spine2": "Spine1",
+    "spine3": "Spine2",
+    "neck": "Neck",
+    "head": "Head",
+    "left_hip": "LeftUpLeg",
+    "right_hip": "RightUpLeg",
+    "left_knee": "LeftLeg",
+    "right_knee": "RightLeg",
+    "left_ankle": "LeftFoot",
+    "right_ankle": "RightFoot",
+    "left_foot": "LeftToeBase",
+    "right_foot": "RightToeBase",
+    "left_collar": "LeftShoulder",
+    "right_collar": "RightShoulder",
+    "left_shoulder": "LeftArm",
+    "right_shoulder": "RightArm",
+    "left_elbow": "LeftForeArm",
+    "right_elbow": "RightForeArm",
+    "left_wrist": "LeftHand",
+    "right_wrist": "RightHand",
+    "left_hand": "LeftHandMiddle1",
+    "right_hand": "RightHandMiddle1",
+}
 
 
 def _mixamo_rig(joints, rng, *, seg_scale=None, unit=100.0, prefix="mixamorig:", drop=()):
@@ -103,15 +113,25 @@ def _mixamo_rig(joints, rng, *, seg_scale=None, unit=100.0, prefix="mixamorig:",
         p = PARENTS[j]
         while p >= 0 and JOINT_NAMES[p] in drop:
             p = PARENTS[p]
-        bones.append((prefix + MIXAMO[name], prefix + MIXAMO[JOINT_NAMES[p]] if p >= 0 else None, H[j]))
+        bones.append(
+            (prefix + MIXAMO[name], prefix + MIXAMO[JOINT_NAMES[p]] if p >= 0 else None, H[j])
+        )
     # unmapped extras, as in real Mixamo rigs
     bones.append((prefix + "HeadTop_End", prefix + "Head", H[J["head"]] + [0, 0.18, 0]))
     for s in ("Left", "Right"):
         if f"{s.lower()}_foot" not in drop:
-            bones.append((f"{prefix}{s}Toe_End", f"{prefix}{s}ToeBase", H[J[f"{s.lower()}_foot"]] + [0, 0, 0.06]))
+            bones.append(
+                (
+                    f"{prefix}{s}Toe_End",
+                    f"{prefix}{s}ToeBase",
+                    H[J[f"{s.lower()}_foot"]] + [0, 0, 0.06],
+                )
+            )
         if f"{s.lower()}_hand" not in drop:
             hand = H[J[f"{s.lower()}_hand"]]
-            bones.append((f"{prefix}{s}HandMiddle2", f"{prefix}{s}HandMiddle1", hand * [1.05, 1, 1]))
+            bones.append(
+                (f"{prefix}{s}HandMiddle2", f"{prefix}{s}HandMiddle1", hand * [1.05, 1, 1])
+            )
     return _make_rig(bones, rng, unit=unit)
 
 
@@ -154,7 +174,10 @@ def test_exact_scaled_copy_moves_like_smpl(body):
     out = body.forward(aa, transl)
     for j in range(1, 24):
         p = PARENTS[j]
-        d_rig = P[:, rig.index(mapping[JOINT_NAMES[j]]), :3, 3] - P[:, rig.index(mapping[JOINT_NAMES[p]]), :3, 3]
+        d_rig = (
+            P[:, rig.index(mapping[JOINT_NAMES[j]]), :3, 3]
+            - P[:, rig.index(mapping[JOINT_NAMES[p]]), :3, 3]
+        )
         d_us = out.joints[:, j] - out.joints[:, p]
         np.testing.assert_allclose(d_rig / 130.0, d_us, atol=1e-9)
     # rest of the rig -> our rest pose (zero rotations, zero translation)
@@ -169,11 +192,15 @@ def test_world_basis_round_trip_and_blender_frame(body):
     P = retarget_from_smpl(*_random_pose(rng, n=2), body, rig, mapping)
     B = world_to_basis(rig, P)
     np.testing.assert_allclose(basis_to_world(rig, B), P, atol=1e-9)
-    np.testing.assert_allclose(world_to_basis(rig, rig.rest), np.tile(np.eye(4), (rig.num_bones, 1, 1)), atol=1e-12)
+    np.testing.assert_allclose(
+        world_to_basis(rig, rig.rest), np.tile(np.eye(4), (rig.num_bones, 1, 1)), atol=1e-12
+    )
     # The same rig in Blender's space has the same matrix_basis
     rig_b = Rig(rig.names, rig.parents, gnochi_to_blender(rig.rest))
     np.testing.assert_allclose(world_to_basis(rig_b, gnochi_to_blender(P)), B, atol=1e-9)
-    np.testing.assert_allclose(blender_to_gnochi(gnochi_to_blender(P, unit=0.01), unit=0.01), P, atol=1e-9)
+    np.testing.assert_allclose(
+        blender_to_gnochi(gnochi_to_blender(P, unit=0.01), unit=0.01), P, atol=1e-9
+    )
     # world-space matrices of an armature object scaled by 2: basis translations in its units
     rest_w = rig.rest.copy()
     rest_w[:, :3, :] *= 2.0  # matrix_world (scale 2) @ matrix_local: 2 R and 2 t
@@ -183,7 +210,9 @@ def test_world_basis_round_trip_and_blender_frame(body):
     B_w = world_to_basis(rig_w, P_w)
     np.testing.assert_allclose(B_w, B, atol=1e-9)
     np.testing.assert_allclose(basis_to_world(rig_w, B_w), P_w, atol=1e-9)
-    np.testing.assert_allclose(blender_to_gnochi([0.0, -1.0, 2.0]), [0.0, 2.0, 1.0])  # -Y front -> +Z
+    np.testing.assert_allclose(
+        blender_to_gnochi([0.0, -1.0, 2.0]), [0.0, 2.0, 1.0]
+    )  # -Y front -> +Z
 
 
 # ------------------------------------------------------------------------------ (b)
@@ -225,7 +254,11 @@ def _mpfb_apose_rig(joints, rng, arm_down_deg=45.0) -> Rig:
             (f"lowerarm02.{s}", f"lowerarm01.{s}", lerp(f"{side}_elbow", f"{side}_wrist", 0.5)),
             (f"wrist.{s}", f"lowerarm02.{s}", Jn[f"{side}_wrist"]),
             (f"finger3-1.{s}", f"wrist.{s}", Jn[f"{side}_hand"]),
-            (f"finger3-2.{s}", f"finger3-1.{s}", Jn[f"{side}_hand"] + [0.03 if s == "L" else -0.03, 0, 0]),
+            (
+                f"finger3-2.{s}",
+                f"finger3-1.{s}",
+                Jn[f"{side}_hand"] + [0.03 if s == "L" else -0.03, 0, 0],
+            ),
         ]
         c = Jn[f"{side}_shoulder"]
         R = _rot_z(-arm_down_deg if s == "L" else arm_down_deg)
@@ -286,7 +319,15 @@ def test_apose_round_trip_and_unmapped_bones_follow(body):
 # ------------------------------------------------------------------- missing joints
 def test_missing_joints_are_filled(body):
     rng = np.random.default_rng(6)
-    drop = ("spine2", "left_collar", "right_collar", "left_foot", "right_foot", "left_hand", "right_hand")
+    drop = (
+        "spine2",
+        "left_collar",
+        "right_collar",
+        "left_foot",
+        "right_foot",
+        "left_hand",
+        "right_hand",
+    )
     rig = _mixamo_rig(body.rest_joints(), rng, drop=drop)
     preset, mapping = detect_bone_map(rig.names)
     assert preset == "mixamo" and set(mapping) == set(JOINT_NAMES) - set(drop)
@@ -301,7 +342,9 @@ def test_missing_joints_are_filled(body):
         np.testing.assert_allclose(G2[:, J[name]], G[:, J[name]], atol=1e-9)
     # spine2 and spine3 share the spine1 -> spine3 rotation equally
     np.testing.assert_allclose(R2[:, J["spine2"]], R2[:, J["spine3"]], atol=1e-9)
-    np.testing.assert_allclose(R2[:, J["spine2"]] @ R2[:, J["spine3"]], R[:, J["spine2"]] @ R[:, J["spine3"]], atol=1e-9)
+    np.testing.assert_allclose(
+        R2[:, J["spine2"]] @ R2[:, J["spine3"]], R[:, J["spine2"]] @ R[:, J["spine3"]], atol=1e-9
+    )
     for name in drop[1:]:  # collars, feet and hands: identity
         np.testing.assert_allclose(R2[:, J[name]], np.tile(np.eye(3), (4, 1, 1)), atol=1e-9)
     np.testing.assert_allclose(t2, transl, atol=1e-9)
@@ -360,43 +403,201 @@ def _sides(template: list[str], left: str, right: str) -> list[str]:
 
 
 NAME_LISTS = {
-    "mixamo": ["mixamorig:" + n for n in _sides(
-        ["Hips", "Spine", "Spine1", "Spine2", "Neck", "Head", "HeadTop_End", "{s}Shoulder",
-         "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}HandThumb1", "{s}HandIndex1", "{s}HandMiddle1",
-         "{s}HandMiddle2", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase", "{s}Toe_End"],
-        "Left", "Right")],
+    "mixamo": [
+        "mixamorig:" + n
+        for n in _sides(
+            [
+                "Hips",
+                "Spine",
+                "Spine1",
+                "Spine2",
+                "Neck",
+                "Head",
+                "HeadTop_End",
+                "{s}Shoulder",
+                "{s}Arm",
+                "{s}ForeArm",
+                "{s}Hand",
+                "{s}HandThumb1",
+                "{s}HandIndex1",
+                "{s}HandMiddle1",
+                "{s}HandMiddle2",
+                "{s}UpLeg",
+                "{s}Leg",
+                "{s}Foot",
+                "{s}ToeBase",
+                "{s}Toe_End",
+            ],
+            "Left",
+            "Right",
+        )
+    ],
     "rigify": ["root", "torso", "hips", "chest", "MCH-torso.parent", "ORG-spine", "ORG-thigh.L"]
-    + _sides(["DEF-spine", "DEF-spine.001", "DEF-spine.002", "DEF-spine.003", "DEF-spine.004",
-              "DEF-spine.005", "DEF-spine.006", "DEF-shoulder.{s}", "DEF-upper_arm.{s}",
-              "DEF-upper_arm.{s}.001", "DEF-forearm.{s}", "DEF-forearm.{s}.001", "DEF-hand.{s}",
-              "DEF-f_middle.01.{s}", "DEF-pelvis.{s}", "DEF-thigh.{s}", "DEF-thigh.{s}.001",
-              "DEF-shin.{s}", "DEF-shin.{s}.001", "DEF-foot.{s}", "DEF-toe.{s}",
-              "upper_arm_fk.{s}", "thigh_ik.{s}"], "L", "R"),
-    "cmu": _sides(["Hips", "LHipJoint", "RHipJoint", "LowerBack", "Spine", "Spine1", "Neck",
-                   "Neck1", "Head", "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase", "{s}Shoulder",
-                   "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerBase", "{s}HandIndex1",
-                   "LThumb", "RThumb"], "Left", "Right"),
-    "cmu_daz": _sides(["hip", "abdomen", "chest", "neck", "head", "leftEye", "rightEye",
-                       "{s}Collar", "{s}Shldr", "{s}ForeArm", "{s}Hand", "{s}Buttock",
-                       "{s}Thigh", "{s}Shin", "{s}Foot"], "l", "r"),
-    "mpfb": _sides(["root", "spine05", "spine04", "spine03", "spine02", "spine01", "neck01",
-                    "neck02", "neck03", "head", "jaw", "pelvis.{s}", "upperleg01.{s}",
-                    "upperleg02.{s}", "lowerleg01.{s}", "lowerleg02.{s}", "foot.{s}",
-                    "toe1-1.{s}", "toe2-1.{s}", "clavicle.{s}", "shoulder01.{s}",
-                    "upperarm01.{s}", "upperarm02.{s}", "lowerarm01.{s}", "lowerarm02.{s}",
-                    "wrist.{s}", "metacarpal2.{s}", "finger3-1.{s}", "breast.{s}"], "L", "R"),
-    "game_engine": _sides(["Root", "pelvis", "spine_01", "spine_02", "spine_03", "neck_01",
-                           "head", "clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}",
-                           "middle_01_{s}", "thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"],
-                          "l", "r"),
-    "smplx": ["root"] + list(JOINT_NAMES[:22]) + ["jaw", "left_eye_smplhf", "right_eye_smplhf"]
+    + _sides(
+        [
+            "DEF-spine",
+            "DEF-spine.001",
+            "DEF-spine.002",
+            "DEF-spine.003",
+            "DEF-spine.004",
+            "DEF-spine.005",
+            "DEF-spine.006",
+            "DEF-shoulder.{s}",
+            "DEF-upper_arm.{s}",
+            "DEF-upper_arm.{s}.001",
+            "DEF-forearm.{s}",
+            "DEF-forearm.{s}.001",
+            "DEF-hand.{s}",
+            "DEF-f_middle.01.{s}",
+            "DEF-pelvis.{s}",
+            "DEF-thigh.{s}",
+            "DEF-thigh.{s}.001",
+            "DEF-shin.{s}",
+            "DEF-shin.{s}.001",
+            "DEF-foot.{s}",
+            "DEF-toe.{s}",
+            "upper_arm_fk.{s}",
+            "thigh_ik.{s}",
+        ],
+        "L",
+        "R",
+    ),
+    "cmu": _sides(
+        [
+            "Hips",
+            "LHipJoint",
+            "RHipJoint",
+            "LowerBack",
+            "Spine",
+            "Spine1",
+            "Neck",
+            "Neck1",
+            "Head",
+            "{s}UpLeg",
+            "{s}Leg",
+            "{s}Foot",
+            "{s}ToeBase",
+            "{s}Shoulder",
+            "{s}Arm",
+            "{s}ForeArm",
+            "{s}Hand",
+            "{s}FingerBase",
+            "{s}HandIndex1",
+            "LThumb",
+            "RThumb",
+        ],
+        "Left",
+        "Right",
+    ),
+    "cmu_daz": _sides(
+        [
+            "hip",
+            "abdomen",
+            "chest",
+            "neck",
+            "head",
+            "leftEye",
+            "rightEye",
+            "{s}Collar",
+            "{s}Shldr",
+            "{s}ForeArm",
+            "{s}Hand",
+            "{s}Buttock",
+            "{s}Thigh",
+            "{s}Shin",
+            "{s}Foot",
+        ],
+        "l",
+        "r",
+    ),
+    "mpfb": _sides(
+        [
+            "root",
+            "spine05",
+            "spine04",
+            "spine03",
+            "spine02",
+            "spine01",
+            "neck01",
+            "neck02",
+            "neck03",
+            "head",
+            "jaw",
+            "pelvis.{s}",
+            "upperleg01.{s}",
+            "upperleg02.{s}",
+            "lowerleg01.{s}",
+            "lowerleg02.{s}",
+            "foot.{s}",
+            "toe1-1.{s}",
+            "toe2-1.{s}",
+            "clavicle.{s}",
+            "shoulder01.{s}",
+            "upperarm01.{s}",
+            "upperarm02.{s}",
+            "lowerarm01.{s}",
+            "lowerarm02.{s}",
+            "wrist.{s}",
+            "metacarpal2.{s}",
+            "finger3-1.{s}",
+            "breast.{s}",
+        ],
+        "L",
+        "R",
+    ),
+    "game_engine": _sides(
+        [
+            "Root",
+            "pelvis",
+            "spine_01",
+            "spine_02",
+            "spine_03",
+            "neck_01",
+            "head",
+            "clavicle_{s}",
+            "upperarm_{s}",
+            "lowerarm_{s}",
+            "hand_{s}",
+            "middle_01_{s}",
+            "thigh_{s}",
+            "calf_{s}",
+            "foot_{s}",
+            "ball_{s}",
+        ],
+        "l",
+        "r",
+    ),
+    "smplx": ["root"]
+    + list(JOINT_NAMES[:22])
+    + ["jaw", "left_eye_smplhf", "right_eye_smplhf"]
     + _sides(["{s}_index1", "{s}_middle1", "{s}_middle2", "{s}_thumb1"], "left", "right"),
     "smpl": list(JOINT_NAMES),
-    "smpl_fbx": ["m_avg_root"] + ["m_avg_" + n for n in _sides(
-        ["Pelvis", "Spine1", "Spine2", "Spine3", "Neck", "Head", "{s}_Hip", "{s}_Knee",
-         "{s}_Ankle", "{s}_Foot", "{s}_Collar", "{s}_Shoulder", "{s}_Elbow", "{s}_Wrist",
-         "{s}_Hand"], "L", "R")],
-}  # fmt: skip
+    "smpl_fbx": ["m_avg_root"]
+    + [
+        "m_avg_" + n
+        for n in _sides(
+            [
+                "Pelvis",
+                "Spine1",
+                "Spine2",
+                "Spine3",
+                "Neck",
+                "Head",
+                "{s}_Hip",
+                "{s}_Knee",
+                "{s}_Ankle",
+                "{s}_Foot",
+                "{s}_Collar",
+                "{s}_Shoulder",
+                "{s}_Elbow",
+                "{s}_Wrist",
+                "{s}_Hand",
+            ],
+            "L",
+            "R",
+        )
+    ],
+}
 
 
 @pytest.mark.parametrize("preset", sorted(NAME_LISTS))
@@ -413,22 +614,32 @@ def test_detect_each_preset(preset):
 def test_detect_specific_choices():
     m = detect_bone_map(NAME_LISTS["rigify"])[1]
     assert (m["pelvis"], m["neck"], m["head"], m["left_shoulder"]) == (
-        "DEF-spine", "DEF-spine.004", "DEF-spine.006", "DEF-upper_arm.L")
+        "DEF-spine",
+        "DEF-spine.004",
+        "DEF-spine.006",
+        "DEF-upper_arm.L",
+    )
     m = detect_bone_map(NAME_LISTS["cmu"])[1]
-    assert (m["spine1"], m["neck"], m["left_hip"], m["left_hand"]) == ("LowerBack", "Neck1", "LeftUpLeg", "LeftFingerBase")
+    assert (m["spine1"], m["neck"], m["left_hip"], m["left_hand"]) == (
+        "LowerBack",
+        "Neck1",
+        "LeftUpLeg",
+        "LeftFingerBase",
+    )
     # unprefixed Mixamo names (a Mixamo BVH) are Mixamo, not CMU
     assert detect_bone_map([normalize_bone_name(n) for n in NAME_LISTS["mixamo"]])[0] == "mixamo"
     # MPFB's Rigify metarig (shoulders on spine.004) is told apart by its parents
     names = NAME_LISTS["rigify"]
     parents = {"DEF-shoulder.L": "DEF-spine.004", "DEF-shoulder.R": "DEF-spine.004"}
     preset, m = detect_bone_map(names, parents)
-    assert preset == "rigify_mpfb" and (m["spine3"], m["neck"]) == ("DEF-spine.004", "DEF-spine.005")
+    assert preset == "rigify_mpfb" and (m["spine3"], m["neck"]) == (
+        "DEF-spine.004",
+        "DEF-spine.005",
+    )
     assert detect_bone_map(names, {"DEF-shoulder.L": "DEF-spine.003"})[0] == "rigify"
     assert normalize_bone_name("mixamorig12:LeftArm") == "LeftArm"
     assert normalize_bone_name("f_avg_L_Hip") == "L_Hip"
     assert set(PRESETS) >= {"mixamo", "rigify", "mpfb", "cmu", "smplx", "smpl"}
-
-
 
 
 def _anny_rigs():
@@ -439,14 +650,17 @@ def _anny_rigs():
     return Path(list(spec.submodule_search_locations)[0]) / "data" / "mpfb2" / "rigs"
 
 
-@pytest.mark.parametrize("rel, preset, shoulder_deg", [
-    ("standard/rig.mixamo.json", "mixamo", (0, 10)),
-    ("standard/rig.cmu_mb.json", "cmu", (35, 50)),
-    ("standard/rig.default.json", "mpfb", (35, 50)),
-    ("standard/rig.default_no_toes.json", "mpfb", (35, 50)),
-    ("standard/rig.game_engine.json", "game_engine", (35, 50)),
-    ("rigify/rig.human.json", "rigify_mpfb", (35, 50)),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "rel, preset, shoulder_deg",
+    [
+        ("standard/rig.mixamo.json", "mixamo", (0, 10)),
+        ("standard/rig.cmu_mb.json", "cmu", (35, 50)),
+        ("standard/rig.default.json", "mpfb", (35, 50)),
+        ("standard/rig.default_no_toes.json", "mpfb", (35, 50)),
+        ("standard/rig.game_engine.json", "game_engine", (35, 50)),
+        ("rigify/rig.human.json", "rigify_mpfb", (35, 50)),
+    ],
+)
 def test_mpfb2_rigs_shipped_by_anny(open_body_data, rel, preset, shoulder_deg):
     """The real MakeHuman/MPFB2 rig definitions: detected, and their rest pose read sensibly
     (Mixamo's is a T-pose, the others an A-pose)."""
@@ -474,8 +688,12 @@ def test_smpl_rig_matches_body(body):
     assert rig.names == JOINT_NAMES
     np.testing.assert_allclose(rig.heads, body.rest_joints())
     aa, transl = _random_pose(np.random.default_rng(8), n=2)
-    np.testing.assert_allclose(smpl_pose_world(aa, transl, body), body.forward(aa, transl).transforms, atol=1e-12)
-    aa2, t2 = retarget_to_smpl(rig, smpl_pose_world(aa, transl, body), detect_bone_map(rig.names)[1], body)
+    np.testing.assert_allclose(
+        smpl_pose_world(aa, transl, body), body.forward(aa, transl).transforms, atol=1e-12
+    )
+    aa2, t2 = retarget_to_smpl(
+        rig, smpl_pose_world(aa, transl, body), detect_bone_map(rig.names)[1], body
+    )
     assert _rotdiff(aa, aa2) < 1e-12 and np.abs(t2 - transl).max() < 1e-12
 
 
@@ -490,7 +708,9 @@ def test_rig_validation():
         Rig(("a", "b"), np.array([-1, 0]), bad)
     scaled = np.tile(np.eye(4), (2, 1, 1))
     scaled[:, :3, :3] *= 2.5  # an object's uniform scale baked in: removed
-    np.testing.assert_allclose(Rig(("a", "b"), np.array([-1, 0]), scaled).rest[:, :3, :3], np.tile(np.eye(3), (2, 1, 1)))
+    np.testing.assert_allclose(
+        Rig(("a", "b"), np.array([-1, 0]), scaled).rest[:, :3, :3], np.tile(np.eye(3), (2, 1, 1))
+    )
     with pytest.raises(ValueError, match="lacks"):
         Rig.from_heads(["a", "b"], [None, "zz"], np.zeros((2, 3)))
     rig = Rig.from_heads(["b", "a"], ["a", None], [[0, 1, 0], [0, 0, 0]])  # child listed first

@@ -79,7 +79,9 @@ def test_special_angles_round_trip(dtype):
 def test_zero_angle_is_exact_identity():
     for dtype in DTYPES:
         z = np.zeros((5, 3), dtype)
-        np.testing.assert_array_equal(R.axis_angle_to_matrix(z), np.broadcast_to(np.eye(3), (5, 3, 3)))
+        np.testing.assert_array_equal(
+            R.axis_angle_to_matrix(z), np.broadcast_to(np.eye(3), (5, 3, 3))
+        )
         np.testing.assert_array_equal(R.matrix_to_axis_angle(np.eye(3, dtype=dtype)), np.zeros(3))
         np.testing.assert_array_equal(R.axis_angle_to_quat(z[0]), [0, 0, 0, 1])
 
@@ -203,13 +205,16 @@ def test_torch_matches_numpy(dtype, RT):
         np.testing.assert_allclose(got.numpy(), want, atol=tol)
     far_from_pi = np.linalg.norm(aa, axis=-1) < np.pi - 1e-3
     np.testing.assert_allclose(
-        RT.matrix_to_axis_angle(torch.tensor(m)).numpy()[far_from_pi], aa[far_from_pi], atol=10 * tol
+        RT.matrix_to_axis_angle(torch.tensor(m)).numpy()[far_from_pi],
+        aa[far_from_pi],
+        atol=10 * tol,
     )
     a, b = np.random.default_rng(7).normal(size=(2, 20, 3)).astype(dtype)
     b[0] = -a[0]
     np.testing.assert_allclose(
         RT.rotation_between_vectors(torch.tensor(a), torch.tensor(b)).numpy(),
-        R.rotation_between_vectors(a, b), atol=10 * tol,
+        R.rotation_between_vectors(a, b),
+        atol=10 * tol,
     )
 
 

@@ -4,7 +4,7 @@ The headline check (C2 item 2): on 10 random plausible poses, the fast SDF agree
 exact SDF of the LBS-posed mesh within 5 mm for points within 3 cm of the surface, and the
 signs agree beyond 5 mm. Points where the posed mesh intersects itself are left out (counted):
 there the exact reference is no distance field (its winding-number and pseudonormal signs
-disagree). See gnochi_core.collision.sdf_validate.
+disagree). See gnochi_core.collision.sdf.validate.
 """
 
 from __future__ import annotations
@@ -15,19 +15,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gnochi_core.collision import sdf_fast
-from gnochi_core.collision.sdf_fast import PART_SDF_FORMAT, load_part_sdf, part_sdf_path
+from gnochi_core.collision.sdf import fast as sdf_fast
+from gnochi_core.collision.sdf.asset import PART_SDF_FORMAT, load_part_sdf, part_sdf_path
 
 igl = pytest.importorskip("igl")
 
 from gnochi_core.body.model import Body  # noqa: E402
-from gnochi_core.collision.sdf_exact import (  # noqa: E402
+from gnochi_core.collision.sdf.exact import (  # noqa: E402
     SIGN_TYPES,
     MeshSDF,
     signed_distance_exact,
     winding_number_inside,
 )
-from gnochi_core.collision.sdf_validate import (  # noqa: E402
+from gnochi_core.collision.sdf.validate import (  # noqa: E402
     random_plausible_poses,
     sample_near_surface,
     validate_fast_sdf,
@@ -38,13 +38,48 @@ RADIUS = 0.1
 
 def icosphere(radius: float = RADIUS, subdivisions: int = 4):
     """(V, 3), (F, 3) outward-oriented icosphere (numpy only)."""
-    t = (1 + 5 ** 0.5) / 2
-    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
-    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9],
-                  [5, 11, 4], [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2],
-                  [3, 2, 6], [3, 6, 8], [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10],
-                  [8, 6, 7], [9, 8, 1]])
+    t = (1 + 5**0.5) / 2
+    v = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        float,
+    )
+    f = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
     verts = list(v / np.linalg.norm(v, axis=1, keepdims=True))
 
     def mid(cache, a, b):
@@ -146,8 +181,7 @@ def test_fast_at_rest_equals_exact_within_grid_error(part_sdf, open_body_data):
 
 def test_fast_agrees_with_exact_on_random_poses(part_sdf, open_body_data):
     """C2 item 2: within 5 mm for points within 3 cm, signs agree for |d| > 5 mm."""
-    r = validate_fast_sdf(part_sdf, open_body_data, n_poses=10, n_points=2000, seed=0,
-                          naive=True)
+    r = validate_fast_sdf(part_sdf, open_body_data, n_poses=10, n_points=2000, seed=0, naive=True)
     assert r["points"] > 19000 and r["excluded"] < 0.01 * 20000
     assert r["max_mm"] <= 5.0, r
     assert r["sign_disagree_beyond_5mm"] == 0, r
@@ -159,7 +193,7 @@ def test_fast_agrees_with_exact_on_random_poses(part_sdf, open_body_data):
 def test_fast_sign_near_a_strongly_twisted_wrist(part_sdf, open_body_data):
     """A reaction the shipped model made (right wrist twisted 2.6 rad): a walk on the folded
     posed mesh ended in the wrong basin and signed a point 5.9 cm outside the body as 6.6 cm
-    inside. Deeper than `walk_depth`, a walk's inside answer now needs a part grid's too."""
+    inside. Deeper than `walk_depth`, a walk's inside answer also needs a part grid's."""
     import json
 
     d = json.loads((Path(__file__).parent / "data" / "sdf_twisted_wrist.json").read_text())
@@ -263,7 +297,7 @@ def test_asset_version_check(tmp_path: Path):
 
 
 def test_asset_matches_shipped_body(part_sdf, open_body_data):
-    from gnochi_core.collision.sdf_bake import body_fingerprint
+    from gnochi_core.collision.sdf.bake import body_fingerprint
 
     fp = body_fingerprint(open_body_data.v_template, open_body_data.faces, open_body_data.weights)
     assert part_sdf.body_sha256 == fp, "open_body.npz changed: re-run scripts/bake_part_sdf.py"

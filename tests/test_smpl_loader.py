@@ -270,8 +270,10 @@ def _evil_cases(marker: Path):
     }
 
 
-@pytest.mark.parametrize("case", ["os.system", "builtins.eval", "builtins.exec", "subprocess.call",
-                                  "builtins.__import__"])  # fmt: skip
+@pytest.mark.parametrize(
+    "case",
+    ["os.system", "builtins.eval", "builtins.exec", "subprocess.call", "builtins.__import__"],
+)
 def test_malicious_pickle_is_refused(tmp_path, fake_chumpy, case):
     marker = tmp_path / "pwned"
     func, args = _evil_cases(marker)[case]
@@ -301,8 +303,13 @@ def test_malicious_array_subtype_is_refused(tmp_path):
 # ------------------------------------------------------------------------------ registry
 def _tiny_body(path: Path) -> Path:
     a = _arrays(seed=8)
-    BodyData(v_template=a["v_template"], faces=a["f"].astype(np.int64), weights=a["weights"],
-             J_regressor=a["J_regressor"], meta={"name": "tiny"}).to_npz(path)  # fmt: skip
+    BodyData(
+        v_template=a["v_template"],
+        faces=a["f"].astype(np.int64),
+        weights=a["weights"],
+        J_regressor=a["J_regressor"],
+        meta={"name": "tiny"},
+    ).to_npz(path)
     return path
 
 

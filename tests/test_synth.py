@@ -1,7 +1,7 @@
 """The procedural interaction synthesizer: archetype table, regions, hints, and its samples.
 
 The module fixture synthesizes 2 pairs of every archetype (one shared batched optimization)
-and every test below checks them against the issue's criteria with independent code: the
+and every test below checks them against the acceptance criteria with independent code: the
 declared regions within 2 cm, Inter <= 1 cm^3 and min distance <= 1 cm by the exact volume
 module, joint limits, both feet on the floor for standing people, non-zero diversity.
 """
@@ -18,18 +18,30 @@ pytest.importorskip("scipy")
 
 from scipy.spatial import cKDTree  # noqa: E402
 
+from gnochi_core.body.joint_limits import limit_violation, load_joint_limits  # noqa: E402
 from gnochi_core.body.model import Body  # noqa: E402
+from gnochi_core.body.regions import body_regions, load_region_table, mirror_region_name  # noqa: E402
 from gnochi_core.body.skeleton import JOINT_INDEX, mirror_index  # noqa: E402
-from gnochi_core.collision.volume import intersection_volume, min_surface_distance  # noqa: E402
-from gnochi_core.data import synth  # noqa: E402
-from gnochi_core.data.joint_limits import limit_violation, load_joint_limits  # noqa: E402
-from gnochi_core.data.regions import body_regions, load_region_table, mirror_region_name  # noqa: E402
-from gnochi_core.data.synth_hints import hint_pose, mirror_hint  # noqa: E402
-from gnochi_core.data.synth_spec import load_archetypes, parse_archetype  # noqa: E402
+from gnochi_core.collision.metrics.distance import min_surface_distance  # noqa: E402
+from gnochi_core.collision.metrics.volume import intersection_volume  # noqa: E402
+from gnochi_core.synth import synthesizer as synth  # noqa: E402
+from gnochi_core.synth.hints import hint_pose, mirror_hint  # noqa: E402
+from gnochi_core.synth.spec import load_archetypes, parse_archetype  # noqa: E402
 
-REQUIRED = ("hug", "side_hug", "handshake", "high_five", "hand_on_shoulder",
-            "hands_on_shoulders", "holding_hands", "dance_hold", "back_to_back", "push_chest",
-            "shoulder_rub", "pull_up")  # fmt: skip
+REQUIRED = (
+    "hug",
+    "side_hug",
+    "handshake",
+    "high_five",
+    "hand_on_shoulder",
+    "hands_on_shoulders",
+    "holding_hands",
+    "dance_hold",
+    "back_to_back",
+    "push_chest",
+    "shoulder_rub",
+    "pull_up",
+)
 N_PER = 2
 
 
@@ -60,17 +72,23 @@ def test_at_least_twelve_archetypes_declared_as_data():
 
 def test_bad_archetypes_name_the_problem():
     regions = set(load_region_table())
-    good = {"placement": {"forward": [0.5, 0.6], "lateral": [0, 0], "yaw_deg": [180, 180]},
-            "contacts": [{"a": "right_palm", "b": "left_shoulder_top"}], "a": {}, "b": {}}
+    good = {
+        "placement": {"forward": [0.5, 0.6], "lateral": [0, 0], "yaw_deg": [180, 180]},
+        "contacts": [{"a": "right_palm", "b": "left_shoulder_top"}],
+        "a": {},
+        "b": {},
+    }
     parse_archetype("ok", good, regions)
     with pytest.raises(ValueError, match="not a region"):
         parse_archetype("x", {**good, "contacts": [{"a": "elbow_tip", "b": "chest"}]}, regions)
     with pytest.raises(ValueError, match="forward"):
-        parse_archetype("x", {**good, "placement": {**good["placement"], "forward": [1, 0]}},
-                        regions)
+        parse_archetype(
+            "x", {**good, "placement": {**good["placement"], "forward": [1, 0]}}, regions
+        )
     with pytest.raises(ValueError, match="unknown keys"):
-        parse_archetype("x", {**good, "a": {"left_leg": {"thigh": [0, -1, 0]}, "wings": 2}},
-                        regions)
+        parse_archetype(
+            "x", {**good, "a": {"left_leg": {"thigh": [0, -1, 0]}, "wings": 2}}, regions
+        )
     with pytest.raises(ValueError, match="support"):
         parse_archetype("x", {**good, "b": {"support": "flying"}}, regions)
     with pytest.raises(ValueError, match="unknown archetype"):
@@ -88,7 +106,7 @@ def test_regions_are_nonempty_and_mirror_symmetric(open_body_data):
         d, _ = cKDTree(v[mirror]).query(v[idx] * [-1, 1, 1])
         assert np.median(d) < 0.005, name
     # palms face down in the T-pose, shoulder tops up
-    from gnochi_core.data.regions import rest_vertex_normals
+    from gnochi_core.body.regions import rest_vertex_normals
 
     n = rest_vertex_normals(open_body_data)
     assert n[regions["right_palm"], 1].mean() < -0.7
@@ -103,29 +121,38 @@ def _direction(joints, a, b):
 
 def test_hints_put_segments_where_asked(body):
     rest = body.rest_joints()
-    hint = {"spine": [0.1, 0.0, 0.0],
-            "left_arm": {"upper": [0.5, -0.2, 0.8], "fore": [-0.8, 0.0, 0.6], "palm": [0, 0, -1]},
-            "right_arm": {"upper": [-0.2, -0.9, 0.2], "fore": [0.0, -0.3, 1.0],
-                          "hand": [0.0, 0.7, 0.7], "palm": [0.0, 0.0, 1.0]},
-            "left_leg": {"thigh": [0.0, -0.3, 1.0], "shin": [0.0, -1.0, 0.1]}}
+    hint = {
+        "spine": [0.1, 0.0, 0.0],
+        "left_arm": {"upper": [0.5, -0.2, 0.8], "fore": [-0.8, 0.0, 0.6], "palm": [0, 0, -1]},
+        "right_arm": {
+            "upper": [-0.2, -0.9, 0.2],
+            "fore": [0.0, -0.3, 1.0],
+            "hand": [0.0, 0.7, 0.7],
+            "palm": [0.0, 0.0, 1.0],
+        },
+        "left_leg": {"thigh": [0.0, -0.3, 1.0], "shin": [0.0, -1.0, 0.1]},
+    }
     aa = hint_pose(hint, rest)
     out = body.forward(aa)
     j = out.joints
-    for (a, b), want in [(("left_shoulder", "left_elbow"), hint["left_arm"]["upper"]),
-                         (("left_elbow", "left_wrist"), hint["left_arm"]["fore"]),
-                         (("right_shoulder", "right_elbow"), hint["right_arm"]["upper"]),
-                         (("right_elbow", "right_wrist"), hint["right_arm"]["fore"]),
-                         (("right_wrist", "right_hand"), hint["right_arm"]["hand"]),
-                         (("left_hip", "left_knee"), hint["left_leg"]["thigh"]),
-                         (("left_knee", "left_ankle"), hint["left_leg"]["shin"])]:
+    for (a, b), want in [
+        (("left_shoulder", "left_elbow"), hint["left_arm"]["upper"]),
+        (("left_elbow", "left_wrist"), hint["left_arm"]["fore"]),
+        (("right_shoulder", "right_elbow"), hint["right_arm"]["upper"]),
+        (("right_elbow", "right_wrist"), hint["right_arm"]["fore"]),
+        (("right_wrist", "right_hand"), hint["right_arm"]["hand"]),
+        (("left_hip", "left_knee"), hint["left_leg"]["thigh"]),
+        (("left_knee", "left_ankle"), hint["left_leg"]["shin"]),
+    ]:
         w = np.asarray(want, float) / np.linalg.norm(want)
         assert np.degrees(np.arccos(np.clip(_direction(j, a, b) @ w, -1, 1))) < 1.0, (a, b)
     # the right palm faces forward-down: perpendicular to the hand, toward +Z
     palm = out.transforms[JOINT_INDEX["right_hand"], :3, :3] @ np.array([0.0, -1.0, 0.0])
     assert palm[2] > 0.65
     # a flat foot stays level; elbows and knees come out as hinges inside the limits
-    np.testing.assert_allclose(out.transforms[JOINT_INDEX["left_ankle"], :3, :3], np.eye(3),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        out.transforms[JOINT_INDEX["left_ankle"], :3, :3], np.eye(3), atol=1e-9
+    )
     assert limit_violation(aa).max() < 1e-9
     # the mirrored hint is the mirrored pose
     am = hint_pose(mirror_hint(hint), rest)
@@ -195,11 +222,16 @@ def test_diversity_is_reported_and_not_zero(results, body):
 
 
 def test_pairs_do_not_depend_on_batching(open_body_data):
-    from gnochi_core.data.synth_opt import OptConfig
+    from gnochi_core.synth.optimize import OptConfig
 
     cfg = OptConfig(steps=30)
-    loose = synth.AcceptConfig(max_inter_cm3=1e9, max_min_distance_m=1e9,
-                               region_distance_m=1e9, floor_tol_m=1e9, limit_tol_rad=1e9)
+    loose = synth.AcceptConfig(
+        max_inter_cm3=1e9,
+        max_min_distance_m=1e9,
+        region_distance_m=1e9,
+        floor_tol_m=1e9,
+        limit_tol_rad=1e9,
+    )
     kw = dict(seed=3, body=open_body_data, config=cfg, accept=loose, max_attempts=2)
     alone = synth.run_synth("handshake", 2, **kw, batch=1).pairs
     mixed = synth.run_synth_many(["high_five", "handshake"], 2, **kw, batch=4)["handshake"].pairs
@@ -209,7 +241,7 @@ def test_pairs_do_not_depend_on_batching(open_body_data):
 
 
 def test_resolver_slot_is_called_on_interpenetrating_pairs(open_body_data):
-    from gnochi_core.data.synth_opt import OptConfig
+    from gnochi_core.synth.optimize import OptConfig
 
     calls = []
 
@@ -219,8 +251,9 @@ def test_resolver_slot_is_called_on_interpenetrating_pairs(open_body_data):
 
     # no penetration terms: the hug's contacts and floor are met, its bodies intersect
     cfg = OptConfig(steps=40, penetration=0.0, capsule=0.0)
-    r = synth.run_synth("hug", 1, 0, body=open_body_data, config=cfg, resolve=resolve,
-                        max_attempts=2)
+    r = synth.run_synth(
+        "hug", 1, 0, body=open_body_data, config=cfg, resolve=resolve, max_attempts=2
+    )
     assert calls, "resolve was never called"
     assert r.rejected and sum(r.rejected.values()) + len(r.pairs) == r.attempts
 
@@ -230,8 +263,24 @@ def test_cli_synth_and_show(tmp_path, capsys):
     from gnochi_core.cli.main import main
 
     out = tmp_path / "pairs"
-    assert main(["pairs", "synth", "--archetype", "handshake", "--n", "1", "--seed", "0",
-                 "--out", str(out), "--json"]) == 0
+    assert (
+        main(
+            [
+                "pairs",
+                "synth",
+                "--archetype",
+                "handshake",
+                "--n",
+                "1",
+                "--seed",
+                "0",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
     res = json.loads(capsys.readouterr().out)
     assert res["pairs"] == 1 and res["archetypes"]["handshake"]["pairs"] == 1
     manifest = json.loads((out / "manifest.json").read_text())

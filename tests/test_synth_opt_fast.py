@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 from gnochi_core.body import kinematics_torch as KT  # noqa: E402
 from gnochi_core.body.rotations_torch import axis_angle_to_matrix  # noqa: E402
 from gnochi_core.body.skeleton import NUM_JOINTS, PARENTS  # noqa: E402
-from gnochi_core.data import synth_opt as SO  # noqa: E402
+from gnochi_core.synth import optimize as SO  # noqa: E402
 
 
 def _nearest_ref(xa, xb):
@@ -25,8 +25,12 @@ def _nearest_ref(xa, xb):
     d2 = torch.baddbmm(b2[:, None, :], a, b.transpose(1, 2), alpha=-2.0)
     best_ab, idx_ab = d2.min(-1)
     best_ba, idx_ba = (d2 + a2[:, :, None]).min(-2)
-    return (idx_ab, torch.sqrt((best_ab + a2).clamp(min=0.0)),
-            idx_ba, torch.sqrt(best_ba.clamp(min=0.0)))
+    return (
+        idx_ab,
+        torch.sqrt((best_ab + a2).clamp(min=0.0)),
+        idx_ba,
+        torch.sqrt(best_ba.clamp(min=0.0)),
+    )
 
 
 def _skin_ref(pt, aa, transl):
@@ -34,7 +38,7 @@ def _skin_ref(pt, aa, transl):
     G, _ = KT.forward_kinematics(R, pt["rest"], PARENTS)
     A = KT.skinning_transforms(G, pt["rest"])
     P, nj = A.shape[0], A.shape[1]
-    T = (pt["w"] @ A[:, :, :3, :].reshape(P, nj, 12).transpose(0, 1).reshape(nj, -1))
+    T = pt["w"] @ A[:, :, :3, :].reshape(P, nj, 12).transpose(0, 1).reshape(nj, -1)
     T = T.reshape(-1, P, 3, 4).transpose(0, 1)
     x = (T * pt["vh"][None, :, None, :]).sum(-1) + transl[:, None, :]
     n = (T[..., :3] * pt["n"][None, :, None, :]).sum(-1)
@@ -57,18 +61,25 @@ def test_posed_samples_match_reference_with_gradients():
     w[:, 0] += 1e-3
     w /= w.sum(1, keepdims=True)
     nrm = rng.normal(size=(s, 3))
-    pt = {"rest": torch.as_tensor(rng.normal(size=(NUM_JOINTS, 3)) * 0.3, dtype=torch.float32),
-          "w": torch.as_tensor(w, dtype=torch.float32),
-          "vh": torch.as_tensor(np.c_[rng.normal(size=(s, 3)), np.ones(s)], dtype=torch.float32),
-          "n": torch.as_tensor(nrm / np.linalg.norm(nrm, axis=1, keepdims=True), dtype=torch.float32),
-          "caps": torch.as_tensor(np.c_[rng.normal(size=(NUM_JOINTS, 6)) * 0.1,
-                                        np.full(NUM_JOINTS, 0.05)], dtype=torch.float32)}
+    pt = {
+        "rest": torch.as_tensor(rng.normal(size=(NUM_JOINTS, 3)) * 0.3, dtype=torch.float32),
+        "w": torch.as_tensor(w, dtype=torch.float32),
+        "vh": torch.as_tensor(np.c_[rng.normal(size=(s, 3)), np.ones(s)], dtype=torch.float32),
+        "n": torch.as_tensor(nrm / np.linalg.norm(nrm, axis=1, keepdims=True), dtype=torch.float32),
+        "caps": torch.as_tensor(
+            np.c_[rng.normal(size=(NUM_JOINTS, 6)) * 0.1, np.full(NUM_JOINTS, 0.05)],
+            dtype=torch.float32,
+        ),
+    }
     aa0 = torch.as_tensor(rng.normal(size=(6, NUM_JOINTS, 3)) * 0.4, dtype=torch.float32)
     t0 = torch.as_tensor(rng.normal(size=(6, 3)), dtype=torch.float32)
     wx = torch.as_tensor(rng.normal(size=(6, s, 3)), dtype=torch.float32)
     wn = torch.as_tensor(rng.normal(size=(6, s, 3)), dtype=torch.float32)
     outs = []
-    for f in (lambda a, t: (lambda p: (p.x, p.n))(SO._Posed(pt, a, t)), lambda a, t: _skin_ref(pt, a, t)):
+    for f in (
+        lambda a, t: (lambda p: (p.x, p.n))(SO._Posed(pt, a, t)),
+        lambda a, t: _skin_ref(pt, a, t),
+    ):
         aa, tr = aa0.clone().requires_grad_(True), t0.clone().requires_grad_(True)
         x, n = f(aa, tr)
         ((x * wx).sum() + (n * wn).sum()).backward()

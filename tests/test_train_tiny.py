@@ -84,19 +84,54 @@ def test_resume_continues_and_refuses_other_configs(trained, tmp_path):
     assert r["steps"] == 35  # 25 from the first run + 10
     buf = io.StringIO()
     with redirect_stdout(buf):  # another step budget = another config: refused, exit 2
-        rc = main(["train", "cvae", *common, "--variant", "b", "--max-steps", "99", "--seed", "3", "--resume"])
+        rc = main(
+            [
+                "train",
+                "cvae",
+                *common,
+                "--variant",
+                "b",
+                "--max-steps",
+                "99",
+                "--seed",
+                "3",
+                "--resume",
+            ]
+        )
     assert rc == 2
 
 
 def test_eval_table(trained, tmp_path):
     md = tmp_path / "results.md"
-    r = gnochi("eval", "--weights", str(trained["w"]), "--data", str(trained["data"]),
-               "--id-poses", "2", "--samples", "2", "--ood-poses", "2", "--rec-pairs", "20",
-               "--markdown", str(md))
+    r = gnochi(
+        "eval",
+        "--weights",
+        str(trained["w"]),
+        "--data",
+        str(trained["data"]),
+        "--id-poses",
+        "2",
+        "--samples",
+        "2",
+        "--ood-poses",
+        "2",
+        "--rec-pairs",
+        "20",
+        "--markdown",
+        str(md),
+    )
     assert set(r["id"]) == {"a", "b", "c", "d"} and set(r["ood"]) == {"a", "b", "c", "d"}
     for v, row in r["id"].items():
-        assert set(row) == {"l_rec_e3", "e_r_e3", "e_t_e3", "inter_cm3", "iou_e3", "prior_energy",
-                            "contact_rate", "diversity_m"}
+        assert set(row) == {
+            "l_rec_e3",
+            "e_r_e3",
+            "e_t_e3",
+            "inter_cm3",
+            "iou_e3",
+            "prior_energy",
+            "contact_rate",
+            "diversity_m",
+        }
         assert all(math.isfinite(x) for x in row.values()), (v, row)
     for row in r["ood"].values():
         assert row["l_rec_e3"] is None and math.isfinite(row["inter_cm3"])
@@ -108,9 +143,29 @@ def test_eval_table(trained, tmp_path):
 
 
 def test_cli_errors_are_clear(trained, tmp_path):
-    for argv in (["train", "capfix", "--data", str(trained["data"]), "--out", str(tmp_path), "--preset", "tiny"],
-                 ["train", "prior", "--data", str(trained["data"]), "--out", str(tmp_path), "--variant", "a"],
-                 ["eval", "--weights", str(tmp_path), "--data", str(trained["data"])]):
+    for argv in (
+        [
+            "train",
+            "capfix",
+            "--data",
+            str(trained["data"]),
+            "--out",
+            str(tmp_path),
+            "--preset",
+            "tiny",
+        ],
+        [
+            "train",
+            "prior",
+            "--data",
+            str(trained["data"]),
+            "--out",
+            str(tmp_path),
+            "--variant",
+            "a",
+        ],
+        ["eval", "--weights", str(tmp_path), "--data", str(trained["data"])],
+    ):
         buf = io.StringIO()
         with redirect_stdout(buf):
             assert main(argv) == 2
@@ -124,7 +179,7 @@ def test_cvae_rec_reduction_sets_the_kl_balance(tmp_path):
     import dataclasses
 
     from gnochi_core.models import config as C
-    from gnochi_core.models.train_cvae import train_cvae
+    from gnochi_core.models.train.cvae import train_cvae
 
     data = make_toy_dataset(tmp_path / "data", groups=8, variants=4, seed=1)
     kl = {}
@@ -133,18 +188,33 @@ def test_cvae_rec_reduction_sets_the_kl_balance(tmp_path):
         kl[red] = train_cvae(data, tmp_path / red, cfg)["final"]["kl"]
     assert kl["sum"] > 20.0 and kl["sum"] > 10 * kl["mean"], kl
     with pytest.raises(ValueError, match="rec_reduction"):
-        train_cvae(data, tmp_path / "bad", dataclasses.replace(C.preset("cvae", "tiny"), rec_reduction="max"))
+        train_cvae(
+            data,
+            tmp_path / "bad",
+            dataclasses.replace(C.preset("cvae", "tiny"), rec_reduction="max"),
+        )
 
 
 def test_kl_weight_override_is_recorded_and_checked(trained, tmp_path):
     from gnochi_core.models.weights_io import load_weights
 
-    common = ["--data", str(trained["data"]), "--out", str(tmp_path), "--preset", "tiny", "--max-steps", "5"]
+    common = [
+        "--data",
+        str(trained["data"]),
+        "--out",
+        str(tmp_path),
+        "--preset",
+        "tiny",
+        "--max-steps",
+        "5",
+    ]
     gnochi("train", "cvae", *common, "--kl-weight", "0.25")
     meta = load_weights(tmp_path / "cvae.npz", "cvae").meta["train_config"]
     assert meta["kl_weight"] == 0.25 and meta["rec_reduction"] == "mean"
-    for bad in (["train", "cvae", *common, "--kl-weight", "-1"],
-                ["train", "prior", *common, "--kl-weight", "1"]):
+    for bad in (
+        ["train", "cvae", *common, "--kl-weight", "-1"],
+        ["train", "prior", *common, "--kl-weight", "1"],
+    ):
         buf = io.StringIO()
         with redirect_stdout(buf):
             assert main(bad) == 2

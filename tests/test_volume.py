@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gnochi_core.collision import volume as vol
+from gnochi_core.collision.metrics import volume as vol
+from gnochi_core.collision.metrics.distance import (
+    min_surface_distance,
+    min_surface_distance_reference,
+)
+from gnochi_core.collision.metrics.lattice import column_crossings, winding_numbers
 
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("igl")
@@ -55,7 +60,9 @@ def test_fast_equals_dense_reference_on_spheres(sphere):
     V, F = sphere
     for off in ([0.05, 0.01, 0.02], [0.1, -0.03, 0.0]):
         Vb = V + np.asarray(off)
-        assert vol.intersection_volume(V, F, Vb, F) == vol.intersection_volume_reference(V, F, Vb, F)
+        assert vol.intersection_volume(V, F, Vb, F) == vol.intersection_volume_reference(
+            V, F, Vb, F
+        )
 
 
 def test_lattice_ties_are_watertight():
@@ -68,7 +75,7 @@ def test_lattice_ties_are_watertight():
     F = np.asarray(box.faces, dtype=np.int64)
     sub_v, sub_f = trimesh.remesh.subdivide(V, F)  # midpoints: more on-column vertices
     for v, f in ((V, F), (np.asarray(sub_v), np.asarray(sub_f))):
-        c = vol.column_crossings(v, f, h)
+        c = column_crossings(v, f, h)
         for col in np.unique(c.col):
             assert c.sign[c.col == col].sum() == 0
         n = len(vol.interior_points(v, f, h))
@@ -77,7 +84,8 @@ def test_lattice_ties_are_watertight():
     rot = trimesh.transformations.rotation_matrix(0.3, [1, 2, 3])[:3, :3]
     Vt = (V - V.mean(0)) @ rot.T
     assert vol.intersection_volume(Vt, F, Vt + 0.02, F, h) == vol.intersection_volume_reference(
-        Vt, F, Vt + 0.02, F, h)
+        Vt, F, Vt + 0.02, F, h
+    )
 
 
 def test_open_mesh_is_rejected(sphere):
@@ -92,22 +100,23 @@ def test_winding_numbers_match_igl(sphere):
     V, F = sphere
     rng = np.random.default_rng(0)
     p = rng.uniform(-0.15, 0.15, (3000, 3))
-    w = vol.winding_numbers(p, V, F)
+    w = winding_numbers(p, V, F)
     ref = igl.fast_winding_number(V, F, p)
     np.testing.assert_array_equal(w, np.rint(ref).astype(int))
     # two overlapping copies: winding number 2 where both cover
     V2, F2 = np.concatenate([V, V + 0.05]), np.concatenate([F, F + len(V)])
-    np.testing.assert_array_equal(vol.winding_numbers(p, V2, F2),
-                                  np.rint(igl.fast_winding_number(V2, F2, p)).astype(int))  # fmt: skip
+    np.testing.assert_array_equal(
+        winding_numbers(p, V2, F2), np.rint(igl.fast_winding_number(V2, F2, p)).astype(int)
+    )
 
 
 def test_min_distance_spheres(sphere):
     V, F = sphere
     for gap in (0.003, 0.05, 0.6):
-        d = vol.min_surface_distance(V, F, V + [2 * R + gap, 0, 0], F)
+        d = min_surface_distance(V, F, V + [2 * R + gap, 0, 0], F)
         assert d == pytest.approx(gap, abs=1e-3)
     # overlapping by 3 cm: the deepest vertex is 3 cm inside the other sphere
-    d = vol.min_surface_distance(V, F, V + [2 * R - 0.03, 0, 0], F)
+    d = min_surface_distance(V, F, V + [2 * R - 0.03, 0, 0], F)
     assert d == pytest.approx(-0.03, abs=1e-3)
 
 
@@ -115,13 +124,13 @@ def test_min_distance_spheres(sphere):
 @pytest.fixture(scope="module")
 def body_bits(open_body_data):
     from gnochi_core.body.model import Body
-    from gnochi_core.collision.metrics import PairChecker
+    from gnochi_core.collision.metrics.check import PairChecker
 
     return PairChecker(Body(open_body_data))
 
 
 def hug(body, dz):
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
 
     aa = np.asarray(resolve_pose("hug_open").axis_angle)
     aa2 = np.stack([aa, aa])
@@ -143,13 +152,13 @@ def test_body_min_distance_equals_reference(body_bits):
     got = []
     for dz in (0.35, 1.5):  # intersecting, then apart
         va, vb = hug(body_bits.body, dz)
-        got.append(vol.min_surface_distance(va, f, vb, f))
-        assert got[-1] == pytest.approx(vol.min_surface_distance_reference(va, f, vb, f), abs=1e-9)
+        got.append(min_surface_distance(va, f, vb, f))
+        assert got[-1] == pytest.approx(min_surface_distance_reference(va, f, vb, f), abs=1e-9)
     assert got[0] < 0 < got[1]
 
 
 def test_self_intersection_rest_is_zero_and_fast_equals_reference(body_bits):
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
 
     pc = body_bits
     rest = pc.body.forward(np.zeros((24, 3))).vertices
@@ -159,7 +168,9 @@ def test_self_intersection_rest_is_zero_and_fast_equals_reference(body_bits):
     v = pc.body.forward(p.axis_angle, p.transl).vertices
     fast = vol.self_intersection_volume(v, pc.faces, pc.face_group, pc.adjacency, 0.01)
     assert fast > 10e-6
-    assert fast == vol.self_intersection_volume_reference(v, pc.faces, pc.face_group, pc.adjacency, 0.01)
+    assert fast == vol.self_intersection_volume_reference(
+        v, pc.faces, pc.face_group, pc.adjacency, 0.01
+    )
     # arms down: the armpits fold (w = 2) but torso and upper arm are adjacent, so nothing counts
     s = resolve_pose("standing")
     vs = pc.body.forward(s.axis_angle, s.transl).vertices
@@ -168,9 +179,9 @@ def test_self_intersection_rest_is_zero_and_fast_equals_reference(body_bits):
 
 
 def test_check_pair_keys(body_bits):
-    from gnochi_core.collision.metrics import CHECK_KEYS, check_pair
-    from gnochi_core.data.examples import resolve_pose
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.collision.metrics.check import CHECK_KEYS, check_pair
+    from gnochi_core.io.examples import resolve_pose
+    from gnochi_core.pose import Pose
 
     a = resolve_pose("hug_open")
     aa = np.asarray(a.axis_angle).copy()

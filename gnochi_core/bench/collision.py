@@ -8,9 +8,8 @@
   5 mm grid over the bounding-box overlap through libigl's fast winding number, both meshes;
   it is timed on a slice of that grid and scaled to the whole grid (the per-point cost is
   linear; both trees are built once).
-- ``sdf_fast`` and ``resolve``: hooks to their owners' benches, called when present:
-  `gnochi_core.collision.sdf_bench.bench_figures(repeat)` (or `sdf_fast.bench_sdf_fast`)
-  and `gnochi_core.collision.resolver_bench.bench_resolve(repeat)`.
+- ``collision.sdf.fast`` and ``resolve``: `gnochi_core.bench.sdf.bench_figures(repeat)` and
+  `gnochi_core.bench.resolver.bench_resolve(repeat)`.
 
 Pairs are hug-like: the open body's "hug_open" pose with per-joint noise, B turned 180° about
 Y and 0.30-0.40 m in front of A, so arms and torsos overlap. One core (`bench.run` pins BLAS
@@ -19,14 +18,15 @@ and torch; the process is pinned to one CPU here where the OS allows it).
 
 from __future__ import annotations
 
-import importlib
 import logging
 import os
 from contextlib import contextmanager
 
 import numpy as np
 
-from .timing import figure, median_time
+from gnochi_core.bench.resolver import bench_resolve
+from gnochi_core.bench.sdf import bench_figures
+from gnochi_core.bench.timing import figure, median_time
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ __all__ = ["run", "hug_pairs", "bench_capsules", "bench_inter_exact"]
 
 def hug_pairs(n: int, seed: int = 0, sigma: float = 0.05):
     """n hug-like pairs: axis_angle (n, 2, 24, 3), transl (n, 2, 3), world coordinates."""
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
 
     rng = np.random.default_rng(seed)
     hug = np.asarray(resolve_pose("hug_open").axis_angle)
@@ -99,8 +99,13 @@ def bench_capsules(repeat: int = 7, n_pairs: int = 4096, n_baseline: int = 512) 
     err = float(np.abs(ours()[:n_baseline] - base()).max())
     t = median_time(ours, repeat)
     tb = median_time(base, max(3, repeat // 2))
-    out = figure(n_pairs / t, "pairs/s", "plain vectorized numpy, float64", n_baseline / tb,
-                 higher_is_better=True)  # fmt: skip
+    out = figure(
+        n_pairs / t,
+        "pairs/s",
+        "plain vectorized numpy, float64",
+        n_baseline / tb,
+        higher_is_better=True,
+    )
     out.update(pairs=n_pairs, dtype="float32", max_abs_diff_m=err)
     return out
 
@@ -110,14 +115,9 @@ def bench_inter_exact(repeat: int = 7, n_pairs: int = 4, slice_points: int = 200
 
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.collision.sdf_exact import mesh_components
-    from gnochi_core.collision.volume import (
-        VOXEL,
-        intersection_volume,
-        iou,
-        lattice_points,
-        mesh_volume,
-    )
+    from gnochi_core.collision.metrics.lattice import VOXEL, lattice_points
+    from gnochi_core.collision.metrics.volume import intersection_volume, iou, mesh_volume
+    from gnochi_core.collision.sdf.exact import mesh_components
 
     data = load_body_data("open")
     faces = np.asarray(data.faces)
@@ -139,38 +139,22 @@ def bench_inter_exact(repeat: int = 7, n_pairs: int = 4, slice_points: int = 200
         grid = lattice_points(lo, hi, VOXEL)
         q = np.ascontiguousarray(grid[:: max(1, len(grid) // slice_points)])
         one = np.ascontiguousarray(grid[:1])
+
         def both(q, va=va, vb=vb):
             return igl.fast_winding_number(va, f, q), igl.fast_winding_number(vb, f, q)
 
         build = median_time(lambda one=one: both(one), 3)
         sl = median_time(lambda q=q: both(q), 3)
         base.append(build + max(sl - build, 0.0) * len(grid) / len(q))
-    out = figure(float(np.median(per_pair)), "s/pair",
-                 "5 mm bbox-overlap grid, igl fast winding number (sliced, scaled)",
-                 float(np.median(base)), higher_is_better=False)  # fmt: skip
+    out = figure(
+        float(np.median(per_pair)),
+        "s/pair",
+        "5 mm bbox-overlap grid, igl fast winding number (sliced, scaled)",
+        float(np.median(base)),
+        higher_is_better=False,
+    )
     out.update(pairs=n_pairs, voxel_m=VOXEL, inter_cm3_median=float(np.median(inter)))
     return out
-
-
-def _hook(module: str, name: str, repeat: int):
-    """Call module.name(repeat) when both exist; None otherwise."""
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name != module:
-            raise
-        return None
-    fn = getattr(mod, name, None)
-    return None if fn is None else fn(repeat)
-
-
-# (figure, module, function): a function returning one figure, or {figure: figure} when the
-# figure name is None. The first that exists per figure is used.
-_HOOKS = (
-    ("sdf_fast", "gnochi_core.collision.sdf_bench", None, "bench_figures"),
-    ("sdf_fast", "gnochi_core.collision.sdf_fast", "sdf_fast", "bench_sdf_fast"),
-    ("resolve", "gnochi_core.collision.resolver_bench", "resolve", "bench_resolve"),
-)
 
 
 def run(repeat: int = 7) -> dict:
@@ -182,14 +166,9 @@ def run(repeat: int = 7) -> dict:
         log.info("capsules: %.0f pairs/s", out["capsules"]["median"])
         out["inter_exact"] = bench_inter_exact(repeat)
         log.info("inter_exact: %.3f s/pair", out["inter_exact"]["median"])
-        for key, module, single, name in _HOOKS:
-            if key in out:
-                continue
-            got = _hook(module, name, repeat)
-            if got is None:
-                continue
-            figs = {single: got} if single is not None else dict(got)
-            for k, fig in figs.items():
-                out[k] = fig
-                log.info("%s: %.4g %s", k, fig["median"], fig["unit"])
+        figs = dict(bench_figures(repeat))
+        figs["resolve"] = bench_resolve(repeat)
+        for k, fig in figs.items():
+            out[k] = fig
+            log.info("%s: %.4g %s", k, fig["median"], fig["unit"])
     return out

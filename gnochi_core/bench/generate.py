@@ -12,23 +12,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from .timing import figure, median_time
+from gnochi_core.bench.timing import figure, median_time
 
 
 def run(repeat: int = 7) -> dict:
     import torch
 
     from gnochi_core.body.rotations import axis_angle_to_matrix
-    from gnochi_core.copilot import Copilot
-    from gnochi_core.data.examples import resolve_pose
-    from gnochi_core.models.loader import default_weights_dir
+    from gnochi_core.copilot.copilot import Copilot
+    from gnochi_core.io.examples import resolve_pose
     from gnochi_core.models.nets_torch import from_weights
-    from gnochi_core.models.weights_io import load_weights
+    from gnochi_core.models.weights_io import default_weights_dir, load_weights
 
     cp = Copilot.default()
     pose = resolve_pose("hug_open")
     z = cp.sample_latents(10, 0)
-    theta_c = np.ascontiguousarray(axis_angle_to_matrix(pose.axis_angle[1:])[..., :2]).reshape(23, 6)
+    theta_c = np.ascontiguousarray(axis_angle_to_matrix(pose.axis_angle[1:])[..., :2]).reshape(
+        23, 6
+    )
     out = {}
     wdir = default_weights_dir()
     cvae_t = from_weights(load_weights(wdir / "cvae.npz", "cvae"))
@@ -47,28 +48,34 @@ def run(repeat: int = 7) -> dict:
 
     ours = median_time(lambda: cp.generate(pose, n=10, seed=0), repeat * 5)
     base = median_time(torch_react, repeat * 5)
-    out["generate_10"] = figure(ours * 1e3, "ms", "torch CPU forward (decoder + CapFix)", base * 1e3, False)
+    out["generate_10"] = figure(
+        ours * 1e3, "ms", "torch CPU forward (decoder + CapFix)", base * 1e3, False
+    )
 
     za, zb = z[0], z[1]
     ours = median_time(lambda: cp.decode(pose, Copilot.interpolate(za, zb, 0.37)), repeat * 5)
     base = median_time(torch_decode_one, repeat * 5)
-    out["interpolate_decode"] = figure(ours * 1e3, "ms", "torch CPU decoder forward", base * 1e3, False)
+    out["interpolate_decode"] = figure(
+        ours * 1e3, "ms", "torch CPU decoder forward", base * 1e3, False
+    )
 
-    from gnochi_core.collision.resolver import resolve_poses
+    from gnochi_core.collision.resolver.solver import resolve_poses
 
     aa, tr = cp.decode_poses(pose, z[:3])
 
     def refine_exact():
         for i in range(len(aa)):
-            resolve_poses(cp.body, pose.axis_angle, pose.transl, aa[i], tr[i], fixed=("a",), sdf="exact")
+            resolve_poses(
+                cp.body, pose.axis_angle, pose.transl, aa[i], tr[i], fixed=("a",), sdf="exact"
+            )
 
     # the Copilot's own refine (the fast SDF with its exact blend-zone walk)
     ours = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
     base = median_time(refine_exact, 1) / len(aa)
     out["refine"] = figure(ours * 1e3, "ms", "same resolver on igl exact SDF", base * 1e3, False)
 
-    from gnochi_core.collision.metrics import check_pair
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.collision.metrics.check import check_pair
+    from gnochi_core.pose import Pose
 
     reactions = cp.generate(pose, n=3, seed=1)
 
@@ -83,5 +90,7 @@ def run(repeat: int = 7) -> dict:
 
     ours = median_time(diag, repeat) / 3
     base = median_time(exact, 1) / 3
-    out["diagnostics"] = figure(ours * 1e3, "ms", "exact voxel check (igl winding numbers)", base * 1e3, False)
+    out["diagnostics"] = figure(
+        ours * 1e3, "ms", "exact voxel check (igl winding numbers)", base * 1e3, False
+    )
     return out

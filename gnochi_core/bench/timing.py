@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import statistics
 import time
 from contextlib import contextmanager
@@ -49,15 +48,19 @@ def median_time(fn, repeat: int = 7, warmup: int = 1) -> float:
     return statistics.median(times)
 
 
-def figure(median: float, unit: str, baseline: str, baseline_median: float, higher_is_better: bool) -> dict:
-    """One bench figure in the DESIGN.md layout; `ratio` > 1 always means "ours is better"."""
+def figure(
+    median: float, unit: str, baseline: str, baseline_median: float, higher_is_better: bool
+) -> dict:
+    """One bench figure in the layout of docs/contracts.md ("Bench figures"); `ratio` > 1
+    always means "ours is better"."""
     if higher_is_better:
         ratio = median / baseline_median if baseline_median else float("inf")
     else:
         ratio = baseline_median / median if median else float("inf")
-    return {"median": median, "unit": unit, "baseline": baseline,
-            "baseline_median": baseline_median, "ratio": ratio}
-
-
-def cpu_note() -> str:
-    return f"{os.cpu_count()} logical CPUs; figures are single-threaded medians"
+    return {
+        "median": median,
+        "unit": unit,
+        "baseline": baseline,
+        "baseline_median": baseline_median,
+        "ratio": ratio,
+    }

@@ -2,7 +2,7 @@
 
 Figures (one thread, default architecture, batch 50, random inputs; the step is the whole
 optimiser step: encoder, decoder, FK, L_rec, KL, backward, Adam; for the cVAE it is the
-trainer's own step, `train_cvae.make_cvae_step` with the default `CVAETrainConfig`):
+trainer's own step, `models.train.cvae.make_cvae_step` with the default `CVAETrainConfig`):
 
 - ``train_cvae_step``: L_rec by moments (exact, full mesh) vs dense LBS on the full mesh
 - ``train_cvae_step_subset``: dense LBS on a 2,000-vertex subset (approximate) vs the full mesh
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 
-from .timing import figure, median_time
+from gnochi_core.bench.timing import figure, median_time
 
 
 def _cvae_step(bd, rec_method: str, rec_vertices: int = 0):
@@ -23,7 +23,7 @@ def _cvae_step(bd, rec_method: str, rec_vertices: int = 0):
     from gnochi_core.models.config import CVAETrainConfig
     from gnochi_core.models.losses import PairPoser
     from gnochi_core.models.nets_torch import CVAENet, gram_schmidt_6d
-    from gnochi_core.models.train_cvae import make_cvae_step
+    from gnochi_core.models.train.cvae import make_cvae_step
 
     torch.manual_seed(0)
     cfg = CVAETrainConfig()
@@ -31,8 +31,12 @@ def _cvae_step(bd, rec_method: str, rec_vertices: int = 0):
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     poser = PairPoser(bd, rec_method, rec_vertices, cfg.seed)
     B = cfg.batch
-    batch = (gram_schmidt_6d(torch.randn(B, 23, 6)), gram_schmidt_6d(torch.randn(B, 23, 6)),
-             gram_schmidt_6d(torch.randn(B, 6)), 0.5 * torch.randn(B, 3))
+    batch = (
+        gram_schmidt_6d(torch.randn(B, 23, 6)),
+        gram_schmidt_6d(torch.randn(B, 23, 6)),
+        gram_schmidt_6d(torch.randn(B, 6)),
+        0.5 * torch.randn(B, 3),
+    )
     step = make_cvae_step(net, opt, poser, cfg)
     return lambda: step(batch)
 
@@ -44,18 +48,24 @@ def _capfix_step(bd, library_fk: bool):
     from gnochi_core.models.config import CapFixConfig, CapFixTrainConfig, CVAEConfig, PriorConfig
     from gnochi_core.models.losses import PairPoser
     from gnochi_core.models.nets_torch import CapFixNet, CVAENet, VPoserPrior
-    from gnochi_core.models.train_capfix import make_capfix_step
+    from gnochi_core.models.train.capfix import make_capfix_step
 
     torch.manual_seed(0)
-    prior, dec, net = VPoserPrior(PriorConfig()).eval(), CVAENet(CVAEConfig()).eval(), CapFixNet(CapFixConfig())
+    prior, dec, net = (
+        VPoserPrior(PriorConfig()).eval(),
+        CVAENet(CVAEConfig()).eval(),
+        CapFixNet(CapFixConfig()),
+    )
     opt = torch.optim.Adam(net.net.parameters(), lr=1e-4)
     poser = PairPoser(bd)
     if library_fk:
+
         def fk(rot, pelvis):
             G, j = KT.forward_kinematics(rot, poser.rest, poser.parents)
             shift = -poser.p0 if pelvis is None else pelvis - poser.p0
             j = j + shift[..., None, :]
             return torch.cat([torch.cat([G[..., :3, :3], j[..., None]], -1), G[..., 3:, :]], -2), j
+
         poser.fk = fk
     # the trainer's own step (default config: batch 50, the paper's weights)
     return make_capfix_step(net, opt, poser, dec, prior, CapFixTrainConfig())
@@ -82,7 +92,13 @@ def run(repeat: int) -> dict:
         torch.set_num_threads(threads)
     ms = 1e3
     return {
-        "train_cvae_step": figure(moments * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False),
-        "train_cvae_step_subset": figure(subset * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False),
-        "train_capfix_step": figure(cf_loop * ms, "ms", "library level-batched FK", cf_lib * ms, False),
+        "train_cvae_step": figure(
+            moments * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False
+        ),
+        "train_cvae_step_subset": figure(
+            subset * ms, "ms", "dense full-mesh LBS L_rec", full * ms, False
+        ),
+        "train_capfix_step": figure(
+            cf_loop * ms, "ms", "library level-batched FK", cf_lib * ms, False
+        ),
     }

@@ -23,39 +23,65 @@ import logging
 
 import numpy as np
 
-from .data import BodyData
-from .kinematics import forward_kinematics, lbs, regress_joints, skinning_transforms
-from .rotations import rotation_between_vectors
-from .skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
+from gnochi_core.body.data import BodyData
+from gnochi_core.body.kinematics import forward_kinematics, lbs, regress_joints, skinning_transforms
+from gnochi_core.body.rotations import rotation_between_vectors
+from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 log = logging.getLogger(__name__)
 
 # Anny bone -> SMPL joint. Bones not named here fall through `_bone_joint` rules below.
 BONE_TO_JOINT: dict[str, str] = {
-    "root": "pelvis", "pelvis.L": "pelvis", "pelvis.R": "pelvis",
-    "spine05": "pelvis", "spine04": "spine1", "spine03": "spine1",
-    "spine02": "spine2", "spine01": "spine3",
-    "neck01": "neck", "neck02": "neck", "neck03": "neck",
-    "head": "head", "eye.L": "head", "eye.R": "head",
-}  # fmt: skip
+    "root": "pelvis",
+    "pelvis.L": "pelvis",
+    "pelvis.R": "pelvis",
+    "spine05": "pelvis",
+    "spine04": "spine1",
+    "spine03": "spine1",
+    "spine02": "spine2",
+    "spine01": "spine3",
+    "neck01": "neck",
+    "neck02": "neck",
+    "neck03": "neck",
+    "head": "head",
+    "eye.L": "head",
+    "eye.R": "head",
+}
 _SIDE_RULES: tuple[tuple[str, str], ...] = (
-    ("upperleg", "hip"), ("lowerleg", "knee"), ("foot", "ankle"), ("toe", "foot"),
-    ("clavicle", "collar"), ("shoulder01", "collar"), ("upperarm", "shoulder"),
-    ("lowerarm", "elbow"), ("wrist", "wrist"), ("metacarpal", "wrist"), ("finger1-", "wrist"),
+    ("upperleg", "hip"),
+    ("lowerleg", "knee"),
+    ("foot", "ankle"),
+    ("toe", "foot"),
+    ("clavicle", "collar"),
+    ("shoulder01", "collar"),
+    ("upperarm", "shoulder"),
+    ("lowerarm", "elbow"),
+    ("wrist", "wrist"),
+    ("metacarpal", "wrist"),
+    ("finger1-", "wrist"),
     ("finger", "hand"),
-)  # fmt: skip
+)
 
 # SMPL joint -> the Anny bone heads whose mean places it.
 JOINT_FROM_HEADS: dict[str, tuple[str, ...]] = {
-    "pelvis": ("root",), "spine1": ("spine04",), "spine2": ("spine02",), "spine3": ("spine01",),
-    "neck": ("neck01",), "head": ("head",),
-}  # fmt: skip
+    "pelvis": ("root",),
+    "spine1": ("spine04",),
+    "spine2": ("spine02",),
+    "spine3": ("spine01",),
+    "neck": ("neck01",),
+    "head": ("head",),
+}
 _SIDE_HEADS: dict[str, tuple[str, ...]] = {
-    "hip": ("upperleg01",), "knee": ("lowerleg01",), "ankle": ("foot",),
+    "hip": ("upperleg01",),
+    "knee": ("lowerleg01",),
+    "ankle": ("foot",),
     "foot": ("toe1-1", "toe2-1", "toe3-1", "toe4-1", "toe5-1"),
-    "collar": ("clavicle",), "shoulder": ("upperarm01",), "elbow": ("lowerarm01",),
-    "wrist": ("wrist",), "hand": ("finger2-1", "finger3-1", "finger4-1", "finger5-1"),
-}  # fmt: skip
+    "collar": ("clavicle",),
+    "shoulder": ("upperarm01",),
+    "elbow": ("lowerarm01",),
+    "wrist": ("wrist",),
+    "hand": ("finger2-1", "finger3-1", "finger4-1", "finger5-1"),
+}
 
 #: Phenotypes turned into linear shape directions; beta = +1 means phenotype 0.5 + PHENO_STEP.
 BETA_PHENOTYPES: tuple[str, ...] = ("height", "weight", "muscle", "gender", "proportions")
@@ -139,7 +165,9 @@ def tpose_rotations(joints: np.ndarray) -> np.ndarray:
     return rot
 
 
-def repose(verts: np.ndarray, weights: np.ndarray, joints: np.ndarray, rot: np.ndarray) -> np.ndarray:
+def repose(
+    verts: np.ndarray, weights: np.ndarray, joints: np.ndarray, rot: np.ndarray
+) -> np.ndarray:
     """LBS of (V, 3) rest vertices by local rotations (24, 3, 3) around `joints`."""
     G, _ = forward_kinematics(rot, joints, PARENTS)
     return lbs(verts, weights, skinning_transforms(G, joints))
@@ -164,7 +192,12 @@ def bake_open_body(anny_model=None) -> BodyData:
         phenos += [{p: 0.5 + PHENO_STEP}, {p: 0.5 - PHENO_STEP}]
     rng = np.random.default_rng(0)
     fit_phenos = phenos + [
-        {p: float(x) for p, x in zip(BETA_PHENOTYPES, rng.uniform(0.3, 0.7, len(BETA_PHENOTYPES)), strict=True)}
+        {
+            p: float(x)
+            for p, x in zip(
+                BETA_PHENOTYPES, rng.uniform(0.3, 0.7, len(BETA_PHENOTYPES)), strict=True
+            )
+        }
         for _ in range(6)
     ]
     verts, joints = [], []
@@ -178,7 +211,9 @@ def bake_open_body(anny_model=None) -> BodyData:
     verts, joints = np.stack(verts), np.stack(joints)
     faces = np.asarray(m.get_triangular_faces().numpy(), dtype=np.int64)
 
-    weights = merge_weights(m.vertex_bone_indices.numpy(), m.vertex_bone_weights.double().numpy(), labels)
+    weights = merge_weights(
+        m.vertex_bone_indices.numpy(), m.vertex_bone_weights.double().numpy(), labels
+    )
     regressor = fit_joint_regressor(verts, joints)
     fit_err = np.abs(np.einsum("jv,svc->sjc", regressor, verts) - joints).max()
     log.info("joint regressor max error over %d shapes: %.2e m", len(verts), fit_err)
@@ -190,7 +225,10 @@ def bake_open_body(anny_model=None) -> BodyData:
         return _to_floor(repose(v, weights, regress_joints(regressor, v), rot), regressor)
 
     v_template = tposed(verts[0])
-    dirs = [(tposed(verts[1 + 2 * k]) - tposed(verts[2 + 2 * k])) / 2.0 for k in range(len(BETA_PHENOTYPES))]
+    dirs = [
+        (tposed(verts[1 + 2 * k]) - tposed(verts[2 + 2 * k])) / 2.0
+        for k in range(len(BETA_PHENOTYPES))
+    ]
     shapedirs = np.stack(dirs, axis=-1)
 
     from gnochi_core.body.rotations import matrix_to_axis_angle

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .skeleton import NUM_JOINTS, PARENTS
+from gnochi_core.body.skeleton import NUM_JOINTS, PARENTS
 
 BODY_FORMAT = "gnochi-body/1"
 
@@ -73,7 +73,7 @@ class BodyData:
             value = getattr(self, name)
             if value is not None:
                 arrays[name] = value
-        from gnochi_core.util import atomic_write_npz
+        from gnochi_core.util.files import atomic_write_npz
 
         atomic_write_npz(path, **arrays)
 
@@ -89,11 +89,17 @@ class BodyData:
                     f"{path}: body format {fmt!r} is not {BODY_FORMAT!r}; re-bake it with "
                     "`python scripts/bake_open_body.py` or load SMPL with --body smpl"
                 )
-            missing = [k for k in ("v_template", "faces", "weights", "J_regressor", "parents") if k not in z]
+            missing = [
+                k
+                for k in ("v_template", "faces", "weights", "J_regressor", "parents")
+                if k not in z
+            ]
             if missing:
                 raise ValueError(f"{path}: body file lacks {missing}")
-            opt = {k: np.asarray(z[k], dtype=np.float64) if k in z else None
-                   for k in ("shapedirs", "posedirs", "capsules")}
+            opt = {
+                k: np.asarray(z[k], dtype=np.float64) if k in z else None
+                for k in ("shapedirs", "posedirs", "capsules")
+            }
             return cls(
                 v_template=np.asarray(z["v_template"], dtype=np.float64),
                 faces=np.asarray(z["faces"], dtype=np.int64),
@@ -127,7 +133,9 @@ def validate_body_data(d: BodyData) -> None:
         checks.append(("capsules", d.capsules, (NUM_JOINTS, 7)))
     for name, arr, shape in checks:
         arr = np.asarray(arr)
-        if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)):
+        if arr.ndim != len(shape) or any(
+            s is not None and s != a for s, a in zip(shape, arr.shape, strict=False)
+        ):
             raise ValueError(f"body {name} must have shape {shape} (None = any), got {arr.shape}")
     if not np.all(np.isfinite(v)):
         raise ValueError("body v_template contains NaN or inf")

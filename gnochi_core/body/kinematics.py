@@ -20,10 +20,17 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = [
-    "tree_levels", "regress_joints", "forward_kinematics", "forward_kinematics_reference",
-    "skinning_transforms", "lbs", "lbs_reference", "shape_blend", "pose_features",
+    "tree_levels",
+    "regress_joints",
+    "forward_kinematics",
+    "forward_kinematics_reference",
+    "skinning_transforms",
+    "lbs",
+    "lbs_reference",
+    "shape_blend",
+    "pose_features",
     "pose_correctives",
-]  # fmt: skip
+]
 
 
 @lru_cache(maxsize=16)

@@ -8,12 +8,17 @@ from __future__ import annotations
 
 import torch
 
-from .kinematics import tree_levels
+from gnochi_core.body.kinematics import tree_levels
 
 __all__ = [
-    "regress_joints", "forward_kinematics", "skinning_transforms", "lbs", "shape_blend",
-    "pose_features", "pose_correctives",
-]  # fmt: skip
+    "regress_joints",
+    "forward_kinematics",
+    "skinning_transforms",
+    "lbs",
+    "shape_blend",
+    "pose_features",
+    "pose_correctives",
+]
 
 
 def regress_joints(J_regressor: torch.Tensor, vertices: torch.Tensor) -> torch.Tensor:

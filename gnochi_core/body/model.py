@@ -14,12 +14,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.util import check_array
-
-from . import kinematics as K
-from .data import BodyData
-from .rotations import axis_angle_to_matrix
-from .skeleton import NUM_JOINTS
+from gnochi_core.body import kinematics as K
+from gnochi_core.body.data import BodyData
+from gnochi_core.body.rotations import axis_angle_to_matrix
+from gnochi_core.body.skeleton import NUM_JOINTS
+from gnochi_core.util.arrays import check_array
 
 __all__ = ["Body", "BodyOutput", "broadcast_batch"]
 
@@ -55,8 +54,10 @@ class Body:
 
     def __init__(self, data: BodyData, dtype=np.float64):
         if not isinstance(data, BodyData):
-            raise TypeError(f"Body needs a BodyData, got {type(data).__name__}; "
-                            "load one with BodyData.from_npz(path) or Body.from_npz(path)")
+            raise TypeError(
+                f"Body needs a BodyData, got {type(data).__name__}; "
+                "load one with BodyData.from_npz(path) or Body.from_npz(path)"
+            )
         self._data = data
         self.dtype = np.dtype(dtype)
         dt = self.dtype
@@ -123,7 +124,9 @@ class Body:
         b = self._betas(betas)
         if b is None:
             return self._rest_joints.copy()
-        return K.regress_joints(self._J_regressor, K.shape_blend(self._v_template, self._shapedirs, b))
+        return K.regress_joints(
+            self._J_regressor, K.shape_blend(self._v_template, self._shapedirs, b)
+        )
 
     # ------------------------------------------------------------ posing
     def forward(self, axis_angle, transl=None, betas=None) -> BodyOutput:
@@ -135,7 +138,11 @@ class Body:
         Leading batch shapes broadcast. Returns a `BodyOutput` in this body's dtype.
         """
         aa = check_array("axis_angle", axis_angle, (NUM_JOINTS, 3)).astype(self.dtype, copy=False)
-        t = None if transl is None else check_array("transl", transl, (3,)).astype(self.dtype, copy=False)
+        t = (
+            None
+            if transl is None
+            else check_array("transl", transl, (3,)).astype(self.dtype, copy=False)
+        )
         b = self._betas(betas)
         batch = broadcast_batch(
             axis_angle=aa.shape[:-2],
@@ -150,7 +157,11 @@ class Body:
             rest = K.regress_joints(self._J_regressor, v_shaped)
         # 2. Pose correctives
         rot = axis_angle_to_matrix(aa)
-        v_posed = v_shaped if self._posedirs is None else v_shaped + K.pose_correctives(rot, self._posedirs)
+        v_posed = (
+            v_shaped
+            if self._posedirs is None
+            else v_shaped + K.pose_correctives(rot, self._posedirs)
+        )
         # 3. Forward kinematics and skinning
         G, joints = K.forward_kinematics(rot, rest, self._parents)
         A = K.skinning_transforms(G, rest)

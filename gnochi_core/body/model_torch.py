@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import torch
 
-from . import kinematics_torch as K
-from .data import BodyData
-from .model import BodyOutput, broadcast_batch
-from .rotations_torch import axis_angle_to_matrix
-from .skeleton import NUM_JOINTS
+from gnochi_core.body import kinematics_torch as K
+from gnochi_core.body.data import BodyData
+from gnochi_core.body.model import BodyOutput, broadcast_batch
+from gnochi_core.body.rotations_torch import axis_angle_to_matrix
+from gnochi_core.body.skeleton import NUM_JOINTS
 
 __all__ = ["TorchBody"]
 
@@ -21,7 +21,9 @@ def _check(name: str, x: torch.Tensor, trailing: tuple, finite: bool) -> torch.T
     if not isinstance(x, torch.Tensor):
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
     n = len(trailing)
-    if x.ndim < n or any(s is not None and s != d for s, d in zip(trailing, x.shape[x.ndim - n:], strict=True)):
+    if x.ndim < n or any(
+        s is not None and s != d for s, d in zip(trailing, x.shape[x.ndim - n :], strict=True)
+    ):
         want = "(..., " + ", ".join("*" if s is None else str(s) for s in trailing) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {tuple(x.shape)}")
     if finite and not bool(torch.isfinite(x).all()):
@@ -38,7 +40,9 @@ class TorchBody(torch.nn.Module):
     scan (it synchronizes a GPU).
     """
 
-    def __init__(self, data: BodyData, dtype: torch.dtype = torch.float32, check_finite: bool = True):
+    def __init__(
+        self, data: BodyData, dtype: torch.dtype = torch.float32, check_finite: bool = True
+    ):
         super().__init__()
         if not isinstance(data, BodyData):
             raise TypeError(f"TorchBody needs a BodyData, got {type(data).__name__}")
@@ -118,7 +122,9 @@ class TorchBody(torch.nn.Module):
             rest = K.regress_joints(self.J_regressor, v_shaped)
         # 2. Pose correctives
         rot = axis_angle_to_matrix(aa)
-        v_posed = v_shaped if self.posedirs is None else v_shaped + K.pose_correctives(rot, self.posedirs)
+        v_posed = (
+            v_shaped if self.posedirs is None else v_shaped + K.pose_correctives(rot, self.posedirs)
+        )
         # 3. Forward kinematics and skinning
         G, joints = K.forward_kinematics(rot, rest, self.parents)
         verts = K.lbs(v_posed, self.weights, K.skinning_transforms(G, rest))

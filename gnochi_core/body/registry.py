@@ -19,15 +19,22 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import BODY_FORMAT, BodyData
-from .smpl_loader import SMPL_HELP, load_smpl
+from gnochi_core.body.data import BODY_FORMAT, BodyData
+from gnochi_core.body.smpl_loader import SMPL_HELP, load_smpl
 
-__all__ = ["load_body_data", "open_body_path", "resolve_body_path", "clear_body_cache",
-           "SMPL_ENV"]  # fmt: skip
+__all__ = ["load_body_data", "open_body_path", "resolve_body_path", "clear_body_cache", "SMPL_ENV"]
 
 SMPL_ENV = "GNOCHI_SMPL_PATH"
-_ARRAY_FIELDS = ("v_template", "faces", "weights", "J_regressor", "parents", "shapedirs",
-                 "posedirs", "capsules")  # fmt: skip
+_ARRAY_FIELDS = (
+    "v_template",
+    "faces",
+    "weights",
+    "J_regressor",
+    "parents",
+    "shapedirs",
+    "posedirs",
+    "capsules",
+)
 
 
 def open_body_path() -> Path:

@@ -1,6 +1,6 @@
 """Rotation conversions on numpy arrays (the runtime twin of `rotations_torch`).
 
-Conventions (shared by every module, see DESIGN.md):
+Conventions (shared by every module, see docs/contracts.md, "Rotations"):
 
 - axis-angle: (..., 3) radians; direction = axis, norm = angle.
 - rotation matrix: (..., 3, 3), acting on column vectors (``x' = R @ x``).
@@ -17,10 +17,17 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "axis_angle_to_matrix", "matrix_to_axis_angle", "axis_angle_to_quat", "quat_to_axis_angle",
-    "quat_to_matrix", "matrix_to_quat", "matrix_to_rot6d", "rot6d_to_matrix",
-    "rotation_between_vectors", "rot6d_flatten",
-]  # fmt: skip
+    "axis_angle_to_matrix",
+    "matrix_to_axis_angle",
+    "axis_angle_to_quat",
+    "quat_to_axis_angle",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "matrix_to_rot6d",
+    "rot6d_to_matrix",
+    "rotation_between_vectors",
+    "rot6d_flatten",
+]
 
 # Below these squared magnitudes a Taylor series replaces the closed form (its truncation
 # error is then < 1e-16).
@@ -33,7 +40,7 @@ def _float(x, name: str, trailing: tuple[int, ...]) -> np.ndarray:
     if not np.issubdtype(a.dtype, np.floating):
         a = a.astype(np.float64)
     n = len(trailing)
-    if a.ndim < n or a.shape[a.ndim - n:] != trailing:
+    if a.ndim < n or a.shape[a.ndim - n :] != trailing:
         want = "(..., " + ", ".join(map(str, trailing)) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
     return a
@@ -104,12 +111,18 @@ def quat_to_matrix(quat) -> np.ndarray:
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
         ],
         axis=-1,
-    )  # fmt: skip
+    )
     return out.reshape(q.shape[:-1] + (3, 3)).astype(q.dtype, copy=False)
 
 

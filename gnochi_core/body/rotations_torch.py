@@ -12,10 +12,17 @@ from __future__ import annotations
 import torch
 
 __all__ = [
-    "axis_angle_to_matrix", "matrix_to_axis_angle", "axis_angle_to_quat", "quat_to_axis_angle",
-    "quat_to_matrix", "matrix_to_quat", "matrix_to_rot6d", "rot6d_to_matrix",
-    "rotation_between_vectors", "rot6d_flatten",
-]  # fmt: skip
+    "axis_angle_to_matrix",
+    "matrix_to_axis_angle",
+    "axis_angle_to_quat",
+    "quat_to_axis_angle",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "matrix_to_rot6d",
+    "rot6d_to_matrix",
+    "rotation_between_vectors",
+    "rot6d_flatten",
+]
 
 _SMALL_ANGLE_SQ = 1e-4
 _SMALL_SIN_SQ = 1e-6
@@ -27,7 +34,7 @@ def _check(x: torch.Tensor, name: str, trailing: tuple[int, ...]) -> torch.Tenso
     if not x.is_floating_point():
         x = x.to(torch.get_default_dtype())
     n = len(trailing)
-    if x.ndim < n or tuple(x.shape[x.ndim - n:]) != trailing:
+    if x.ndim < n or tuple(x.shape[x.ndim - n :]) != trailing:
         want = "(..., " + ", ".join(map(str, trailing)) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {tuple(x.shape)}")
     return x
@@ -83,9 +90,7 @@ def quat_to_axis_angle(quat: torch.Tensor) -> torch.Tensor:
     small = s2 < _SMALL_SIN_SQ
     s = _safe_sqrt(s2, small)
     ws = torch.where(small, w, torch.ones_like(w))
-    f = torch.where(
-        small, 2.0 / ws * (1.0 - s2 / (3.0 * ws * ws)), 2.0 * torch.atan2(s, w) / s
-    )
+    f = torch.where(small, 2.0 / ws * (1.0 - s2 / (3.0 * ws * ws)), 2.0 * torch.atan2(s, w) / s)
     return xyz * f[..., None]
 
 
@@ -96,12 +101,18 @@ def quat_to_matrix(quat: torch.Tensor) -> torch.Tensor:
     x, y, z, w = q.unbind(-1)
     out = torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
         ],
         -1,
-    )  # fmt: skip
+    )
     return out.reshape(q.shape[:-1] + (3, 3))
 
 
@@ -184,7 +195,9 @@ def rotation_between_vectors(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     h = a + b
     hn = torch.linalg.vector_norm(h, dim=-1, keepdim=True)
     degenerate = hn <= torch.finfo(dt).eps
-    h = torch.where(degenerate, _perpendicular(a), h / torch.where(degenerate, torch.ones_like(hn), hn))
+    h = torch.where(
+        degenerate, _perpendicular(a), h / torch.where(degenerate, torch.ones_like(hn), hn)
+    )
     eye = torch.eye(3, dtype=dt, device=a.device)
     half_h = 2.0 * h[..., :, None] * h[..., None, :] - eye
     half_a = 2.0 * a[..., :, None] * a[..., None, :] - eye

@@ -9,11 +9,31 @@ from __future__ import annotations
 import numpy as np
 
 JOINT_NAMES: tuple[str, ...] = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist", "left_hand", "right_hand",
-)  # fmt: skip
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
+)
 NUM_JOINTS = 24
 #: The 21 body joints the pose prior sees (SMPL body_pose without the two hands).
 BODY_JOINTS: tuple[int, ...] = tuple(range(1, 22))
@@ -30,7 +50,7 @@ def mirror_index() -> np.ndarray:
     for i, n in enumerate(JOINT_NAMES):
         for a, b in (("left_", "right_"), ("right_", "left_")):
             if n.startswith(a):
-                out[i] = JOINT_INDEX[b + n[len(a):]]
+                out[i] = JOINT_INDEX[b + n[len(a) :]]
     return out
 
 

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import BodyData
-from .skeleton import NUM_JOINTS, PARENTS
+from gnochi_core.body.data import BodyData
+from gnochi_core.body.skeleton import NUM_JOINTS, PARENTS
 
 __all__ = ["load_smpl", "read_smpl_pickle", "SMPL_HELP"]
 
@@ -174,12 +174,26 @@ _ALLOWED: dict[tuple[str, str], object] = {
     ("builtins", "frozenset"): frozenset,
 }
 _SPARSE_MODULES = {
-    "scipy.sparse", "scipy.sparse.csc", "scipy.sparse._csc", "scipy.sparse.csr",
-    "scipy.sparse._csr", "scipy.sparse.coo", "scipy.sparse._coo", "scipy.sparse.compressed",
-    "scipy.sparse._compressed", "scipy.sparse.base", "scipy.sparse._base",
-}  # fmt: skip
-_SPARSE_NAMES = {"csc_matrix": "csc", "csc_array": "csc", "csr_matrix": "csr",
-                 "csr_array": "csr", "coo_matrix": "coo", "coo_array": "coo"}  # fmt: skip
+    "scipy.sparse",
+    "scipy.sparse.csc",
+    "scipy.sparse._csc",
+    "scipy.sparse.csr",
+    "scipy.sparse._csr",
+    "scipy.sparse.coo",
+    "scipy.sparse._coo",
+    "scipy.sparse.compressed",
+    "scipy.sparse._compressed",
+    "scipy.sparse.base",
+    "scipy.sparse._base",
+}
+_SPARSE_NAMES = {
+    "csc_matrix": "csc",
+    "csc_array": "csc",
+    "csr_matrix": "csr",
+    "csr_array": "csr",
+    "coo_matrix": "coo",
+    "coo_array": "coo",
+}
 
 
 class RestrictedUnpickler(pickle.Unpickler):
@@ -299,8 +313,12 @@ def _body_from_raw(raw: dict, num_betas: int, path: Path, source: str) -> BodyDa
             f"weights {weights.shape} / J_regressor {J_regressor.shape} are not (V, 24) / "
             f"(24, V) with V={nv}; is this SMPL-H or SMPL-X rather than SMPL?"
         )
-    for name, arr in (("shapedirs", shapedirs), ("posedirs", posedirs), ("weights", weights),
-                      ("J_regressor", J_regressor)):  # fmt: skip
+    for name, arr in (
+        ("shapedirs", shapedirs),
+        ("posedirs", posedirs),
+        ("weights", weights),
+        ("J_regressor", J_regressor),
+    ):
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} contains NaN or inf")
     return BodyData(

@@ -9,10 +9,16 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
-    p.add_argument("--pose", required=True, help="pose file (gnochi-pose/1 .json or .npz), or an example name")
+    p.add_argument(
+        "--pose", required=True, help="pose file (gnochi-pose/1 .json or .npz), or an example name"
+    )
     p.add_argument("--out", type=Path, help="write the posed mesh here (.glb)")
     p.add_argument("--png", type=Path, help="write a picture here (.png)")
-    p.add_argument("--body", default="open", help="'open' (default), 'smpl' (GNOCHI_SMPL_PATH) or a body .npz/.pkl")
+    p.add_argument(
+        "--body",
+        default="open",
+        help="'open' (default), 'smpl' (GNOCHI_SMPL_PATH) or a body .npz/.pkl",
+    )
     p.add_argument("--renderer", default="auto", choices=("auto", "numpy", "blender"))
 
 
@@ -21,7 +27,7 @@ def run(args) -> dict:
 
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.data.examples import resolve_pose
+    from gnochi_core.io.examples import resolve_pose
     from gnochi_core.render import GREY, render_png
     from gnochi_core.render.glb import write_glb
 

@@ -1,8 +1,8 @@
 """`gnochi dataset build | stats | show`: build, inspect and picture close-contact datasets.
 
-    gnochi dataset build --preset tiny|default --out D [--workers N] [--backend local|ray]
-    gnochi dataset stats D [--json]
-    gnochi dataset show D --index I --png X [--glb Y]
+gnochi dataset build --preset tiny|default --out D [--workers N] [--backend local|ray]
+gnochi dataset stats D [--json]
+gnochi dataset show D --index I --png X [--glb Y]
 """
 
 from __future__ import annotations
@@ -15,28 +15,51 @@ from gnochi_core.cli.main import add_json_flag
 
 log = logging.getLogger(__name__)
 
+#: Printed after Ctrl-C (`cli.main`): finished shards are kept.
+INTERRUPT_NOTE = (
+    "the build is resumable: rerun the same command to continue from the finished shards"
+)
+
 
 def add_arguments(p):
     sub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
 
-    b = sub.add_parser("build", help="build (or resume) a dataset",
-                       description="Build a dataset from a preset; rerun the same command to "
-                                   "resume an interrupted build.")  # fmt: skip
+    b = sub.add_parser(
+        "build",
+        help="build (or resume) a dataset",
+        description="Build a dataset from a preset; rerun the same command to "
+        "resume an interrupted build.",
+    )
     add_json_flag(b)
     b.add_argument("--preset", default="tiny", help="micro | tiny | default (default: tiny)")
     b.add_argument("--out", type=Path, required=True, help="dataset folder")
-    b.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                   help="worker processes / Ray CPUs (default: all cores; 0 = this process)")
-    b.add_argument("--backend", default="local", choices=("local", "ray"),
-                   help="local process pool (default) or a Ray cluster (pip install 'gnochi[ray]')")
+    b.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes / Ray CPUs (default: all cores; 0 = this process)",
+    )
+    b.add_argument(
+        "--backend",
+        default="local",
+        choices=("local", "ray"),
+        help="local process pool (default) or a Ray cluster (pip install 'gnochi[ray]')",
+    )
     b.add_argument("--seed", type=int, help="build seed (default: the preset's, 0)")
     b.add_argument("--variants", type=int, help="augmented variants per base pair (paper: 10)")
-    b.add_argument("--projection", choices=("auto", "prior", "limits", "none"),
-                   help="pose projection after the noise (default auto: prior once its weights "
-                        "exist, else joint limits)")  # fmt: skip
+    b.add_argument(
+        "--projection",
+        choices=("auto", "prior", "limits", "none"),
+        help="pose projection after the noise (default auto: prior once its weights "
+        "exist, else joint limits)",
+    )
     b.add_argument("--resolver", choices=("penalty", "none"), help="collision resolver")
-    b.add_argument("--bvh", action="append", metavar="A.bvh,B.bvh",
-                   help="a two-person BVH take (repeatable; default: $GNOCHI_BVH_PAIRS)")
+    b.add_argument(
+        "--bvh",
+        action="append",
+        metavar="A.bvh,B.bvh",
+        help="a two-person BVH take (repeatable; default: $GNOCHI_BVH_PAIRS)",
+    )
     b.add_argument("--hi4d", metavar="ROOT", help="Hi4D root folder (default: $GNOCHI_HI4D_ROOT)")
     b.add_argument("--no-synth", action="store_true", help="leave out the procedural archetypes")
     b.add_argument("--overwrite", action="store_true", help="replace a different build in --out")
@@ -61,11 +84,12 @@ def run(args) -> dict:
 
 
 def _build(args) -> dict:
-    from gnochi_core.data.build import build_dataset
-    from gnochi_core.data.presets import get_preset
+    from gnochi_core.dataset.build import build_dataset
+    from gnochi_core.dataset.presets import get_preset
 
-    cfg = get_preset(args.preset).replace(seed=args.seed, variants=args.variants,
-                                          projection=args.projection, resolver=args.resolver)  # fmt: skip
+    cfg = get_preset(args.preset).replace(
+        seed=args.seed, variants=args.variants, projection=args.projection, resolver=args.resolver
+    )
     if args.bvh is not None:
         cfg = cfg.replace(bvh={**(cfg.bvh or {}), "takes": list(args.bvh)})
     if args.hi4d is not None:
@@ -75,18 +99,24 @@ def _build(args) -> dict:
     if args.workers < 0:
         raise ValueError(f"--workers must be >= 0, got {args.workers}")
     if args.backend == "ray":
-        from gnochi_core.data.ray_backend import import_ray
+        from gnochi_core.dataset.ray_runner import import_ray
 
         try:
             import_ray()
         except ImportError as e:
             raise ValueError(str(e)) from None
-    return build_dataset(args.out, cfg, workers=args.workers, backend=args.backend,
-                         progress=not args.quiet, overwrite=args.overwrite)  # fmt: skip
+    return build_dataset(
+        args.out,
+        cfg,
+        workers=args.workers,
+        backend=args.backend,
+        progress=not args.quiet,
+        overwrite=args.overwrite,
+    )
 
 
 def _stats(args) -> dict:
-    from gnochi_core.data.dataset_stats import dataset_stats
+    from gnochi_core.dataset.stats import dataset_stats
 
     return dataset_stats(args.folder, verify=args.verify)
 
@@ -94,7 +124,7 @@ def _stats(args) -> dict:
 def _show(args) -> dict:
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.data.dataset_io import load_dataset
+    from gnochi_core.io.dataset_folder import load_dataset
     from gnochi_core.render import GREEN, PURPLE, render_png
 
     ds = load_dataset(args.folder)
@@ -105,16 +135,27 @@ def _show(args) -> dict:
     pair = ds.pair(args.index)
     body = Body(load_body_data(ds.manifest.get("body", "open")))
     meshes = [
-        {"vertices": body.forward(p.axis_angle, p.transl).vertices, "faces": body.faces,
-         "color": c, "name": n}
+        {
+            "vertices": body.forward(p.axis_angle, p.transl).vertices,
+            "faces": body.faces,
+            "color": c,
+            "name": n,
+        }
         for p, c, n in ((pair.a, PURPLE, "A_conditioning"), (pair.b, GREEN, "B_reaction"))
-    ]  # fmt: skip
+    ]
     renderer = render_png(args.png, meshes, backend=args.renderer)
-    out = {"index": args.index, "group": pair.meta["group"], "split": pair.meta["split"],
-           "source": pair.meta.get("source"), "archetype": pair.meta.get("archetype"),
-           "variant": pair.meta["variant"], "inter_cm3": float(ds["inter_cm3"][args.index]),
-           "min_distance_m": float(ds["min_distance_m"][args.index]), "png": str(args.png),
-           "renderer": renderer}  # fmt: skip
+    out = {
+        "index": args.index,
+        "group": pair.meta["group"],
+        "split": pair.meta["split"],
+        "source": pair.meta.get("source"),
+        "archetype": pair.meta.get("archetype"),
+        "variant": pair.meta["variant"],
+        "inter_cm3": float(ds["inter_cm3"][args.index]),
+        "min_distance_m": float(ds["min_distance_m"][args.index]),
+        "png": str(args.png),
+        "renderer": renderer,
+    }
     if args.glb is not None:
         from gnochi_core.render.glb import write_glb
 
@@ -125,35 +166,43 @@ def _show(args) -> dict:
 
 def format_text(r: dict) -> str:
     if "png" in r:
-        return (f"pair {r['index']} ({r['group']}, {r['split']}, variant {r['variant']}): "
-                f"Inter {r['inter_cm3']:.3f} cm3, min distance {r['min_distance_m'] * 100:.2f} cm"
-                f" -> {r['png']}")  # fmt: skip
+        return (
+            f"pair {r['index']} ({r['group']}, {r['split']}, variant {r['variant']}): "
+            f"Inter {r['inter_cm3']:.3f} cm3, min distance {r['min_distance_m'] * 100:.2f} cm"
+            f" -> {r['png']}"
+        )
     if "stage_cpu_seconds" in r:  # build summary
-        lines = [f"built {r['pairs']} pairs ({r['train_pairs']} train / {r['test_pairs']} test) "
-                 f"in {r['groups']} groups ({r['train_groups']} / {r['test_groups']}) -> {r['out']}",
-                 f"  attempted {r['attempted']} from {r['base_pairs']} base pairs, kept "
-                 f"{100 * r['kept_rate']:.1f}%; rejected: "
-                 + ", ".join(f"{k} {v}" for k, v in r["rejected"].items() if v),
-                 f"  contact after resolve {100 * r['contact_rate_after_resolve']:.1f}%; resolved "
-                 f"{r['resolved']}",
-                 f"  Inter before resolve: mean {r['inter_before_cm3']['mean']:.2f} cm3, max "
-                 f"{r['inter_before_cm3']['max']:.1f}; after: mean "
-                 f"{r['inter_after_cm3']['mean']:.2f}, max {r['inter_after_cm3']['max']:.1f}; "
-                 f"stored: max {r['inter_kept_cm3']['max']:.3f}",
-                 "  CPU seconds per item: " + ", ".join(f"{k} {v:.3f}" for k, v in
-                                                    r["cpu_seconds_per_item"].items()),
-                 f"  wall {r['wall_seconds']:.1f} s, {r['resumed_shards']} shards resumed"]  # fmt: skip
+        lines = [
+            f"built {r['pairs']} pairs ({r['train_pairs']} train / {r['test_pairs']} test) "
+            f"in {r['groups']} groups ({r['train_groups']} / {r['test_groups']}) -> {r['out']}",
+            f"  attempted {r['attempted']} from {r['base_pairs']} base pairs, kept "
+            f"{100 * r['kept_rate']:.1f}%; rejected: "
+            + ", ".join(f"{k} {v}" for k, v in r["rejected"].items() if v),
+            f"  contact after resolve {100 * r['contact_rate_after_resolve']:.1f}%; resolved "
+            f"{r['resolved']}",
+            f"  Inter before resolve: mean {r['inter_before_cm3']['mean']:.2f} cm3, max "
+            f"{r['inter_before_cm3']['max']:.1f}; after: mean "
+            f"{r['inter_after_cm3']['mean']:.2f}, max {r['inter_after_cm3']['max']:.1f}; "
+            f"stored: max {r['inter_kept_cm3']['max']:.3f}",
+            "  CPU seconds per item: "
+            + ", ".join(f"{k} {v:.3f}" for k, v in r["cpu_seconds_per_item"].items()),
+            f"  wall {r['wall_seconds']:.1f} s, {r['resumed_shards']} shards resumed",
+        ]
         for src, d in r["per_source"].items():
-            lines.append(f"  {src}: {d['pairs']} pairs from {d['base_pairs']} base pairs in "
-                         f"{d['groups']} groups")  # fmt: skip
+            lines.append(
+                f"  {src}: {d['pairs']} pairs from {d['base_pairs']} base pairs in "
+                f"{d['groups']} groups"
+            )
             for a, e in d["per_archetype"].items():
                 lines.append(f"    {a}: {e['pairs']} / {e['attempted']} kept")
         return "\n".join(lines)
-    lines = [f"{r['pairs']} pairs ({r['train_pairs']} train / {r['test_pairs']} test), "
-             f"{r['groups']} groups ({r['train_groups']} / {r['test_groups']}), shared groups "
-             f"{r['shared_groups']}",
-             f"contact rate {100 * r['contact_rate']:.1f}%, Inter mean {r['inter_cm3_mean']:.3f} "
-             f"cm3, max {r['inter_cm3_max']:.3f} cm3"]  # fmt: skip
+    lines = [
+        f"{r['pairs']} pairs ({r['train_pairs']} train / {r['test_pairs']} test), "
+        f"{r['groups']} groups ({r['train_groups']} / {r['test_groups']}), shared groups "
+        f"{r['shared_groups']}",
+        f"contact rate {100 * r['contact_rate']:.1f}%, Inter mean {r['inter_cm3_mean']:.3f} "
+        f"cm3, max {r['inter_cm3_max']:.3f} cm3",
+    ]
     for src, d in r["per_source"].items():
         arch = ", ".join(f"{a} {e['pairs']}" for a, e in d["per_archetype"].items())
         lines.append(f"  {src}: {d['pairs']} pairs in {d['groups']} groups ({arch})")

@@ -19,25 +19,35 @@ log = logging.getLogger(__name__)
 def add_arguments(p):
     p.add_argument("--weights", type=Path, help="weights folder (default: the shipped weights)")
     p.add_argument("--data", required=True, type=Path, help="data set folder; its test split is ID")
-    p.add_argument("--ood", help="OOD poses: a pose file or folder, a data set, 'examples' (default) or 'prior'")
+    p.add_argument(
+        "--ood",
+        help="OOD poses: a pose file or folder, a data set, 'examples' (default) or 'prior'",
+    )
     p.add_argument("--no-ood", action="store_true", help="skip the OOD rows")
-    p.add_argument("--variants", default="a,b,c,d", help="comma-separated subset of a,b,c,d (those present)")
+    p.add_argument(
+        "--variants", default="a,b,c,d", help="comma-separated subset of a,b,c,d (those present)"
+    )
     p.add_argument("--id-poses", type=int, default=100)
     p.add_argument("--ood-poses", type=int, default=70)
     p.add_argument("--samples", type=int, default=10, help="generations per conditioning pose")
     p.add_argument("--rec-pairs", type=int, default=2000, help="ID test pairs for L_rec, E_r, E_t")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--prior", help="pose prior for the energy: 'open' (W/prior.npz), 'vposer', or a file")
+    p.add_argument(
+        "--prior", help="pose prior for the energy: 'open' (W/prior.npz), 'vposer', or a file"
+    )
     p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
-    p.add_argument("--workers", type=int, default=0,
-                   help="processes for the exact pair checks (0 = this process)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="processes for the exact pair checks (0 = this process)",
+    )
 
 
 def run(args) -> dict:
     import numpy as np
-
     from gnochi_core.body.model import Body
-    from gnochi_core.data.dataset_io import load_dataset
+    from gnochi_core.io.dataset_folder import load_dataset
     from gnochi_core.models.evaluate import (
         EvalConfig,
         PairChecker,
@@ -45,9 +55,10 @@ def run(args) -> dict:
         ood_conditioning,
         table_markdown,
     )
-    from gnochi_core.models.loader import default_weights_dir, load_models, variant_file
+    from gnochi_core.models.loader import load_models, variant_file
     from gnochi_core.models.prior import VPOSER_ENV, load_prior
-    from gnochi_core.util import atomic_write_text
+    from gnochi_core.models.weights_io import default_weights_dir
+    from gnochi_core.util.files import atomic_write_text
 
     if args.workers < 0:
         raise ValueError("--workers must be >= 0")
@@ -60,12 +71,16 @@ def run(args) -> dict:
     folder = args.weights or default_weights_dir()
     variants = {}
     for v in wanted:
-        if not (folder / variant_file(v)).is_file() or (v == "d" and not (folder / "capfix.npz").is_file()):
+        if not (folder / variant_file(v)).is_file() or (
+            v == "d" and not (folder / "capfix.npz").is_file()
+        ):
             continue
         variants[v] = load_models(folder, dtype=np.float64, variant=v)
     if not variants:
-        raise FileNotFoundError(f"{folder}: no weights for variants {','.join(wanted)} (expected "
-                                "cvae.npz, cvae_a.npz, cvae_c.npz, capfix.npz)")
+        raise FileNotFoundError(
+            f"{folder}: no weights for variants {','.join(wanted)} (expected "
+            "cvae.npz, cvae_a.npz, cvae_c.npz, capfix.npz)"
+        )
     test = load_dataset(args.data, "test")
     if len(test) == 0:
         raise ValueError(f"{args.data}: the test split is empty")
@@ -83,18 +98,28 @@ def run(args) -> dict:
             log.warning("%s has no prior.npz: no prior energy", folder)
     else:
         energy_prior = load_prior(prior_spec, np.float64)
-    cfg = EvalConfig(id_poses=args.id_poses, samples=args.samples, ood_poses=args.ood_poses,
-                     rec_pairs=args.rec_pairs, seed=args.seed)
+    cfg = EvalConfig(
+        id_poses=args.id_poses,
+        samples=args.samples,
+        ood_poses=args.ood_poses,
+        rec_pairs=args.rec_pairs,
+        seed=args.seed,
+    )
     ood_aa, ood_desc = (None, None)
     if not args.no_ood:
-        ood_aa, ood_desc = ood_conditioning(args.ood, cfg.ood_poses, cfg.seed, cfg.ood_noise,
-                                            next(iter(variants.values())).prior)
+        ood_aa, ood_desc = ood_conditioning(
+            args.ood, cfg.ood_poses, cfg.seed, cfg.ood_noise, next(iter(variants.values())).prior
+        )
     t0 = time.perf_counter()
     with PairChecker(body_spec, args.workers) as checker:
         result = evaluate(variants, test, ood_aa, body, energy_prior, cfg, checker)
-    result["meta"] = {"weights": str(folder), "data": str(args.data), "ood": ood_desc,
-                      "prior": None if energy_prior is None else energy_prior.config.source,
-                      "seconds": round(time.perf_counter() - t0, 1)}
+    result["meta"] = {
+        "weights": str(folder),
+        "data": str(args.data),
+        "ood": ood_desc,
+        "prior": None if energy_prior is None else energy_prior.config.source,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
     if args.markdown:
         atomic_write_text(args.markdown, table_markdown(result))
         result["meta"]["markdown"] = str(args.markdown)

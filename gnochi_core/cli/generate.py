@@ -3,6 +3,12 @@
 Writes into O: sample_NNN.json (R's world pose, gnochi-pose/1), sample_NNN.glb (C purple + R
 green), sheet.png (all samples), summary.json (the --json object). Existing files in O are
 never overwritten unless --overwrite is given.
+
+P may be a single-performer BVH take (``--pose take.bvh --frame N`` or ``--frames A-B``,
+0-based; a one-frame take needs neither): each chosen frame is imported as
+``gnochi pose import-bvh`` does (`gnochi_core.io.bvh_pose`, the take's own placement) and gets
+its own folder O/frame_NNNN/ with the layout above plus conditioning.json (the imported pose);
+O/summary.json lists the frames. Every frame uses the same seed, so the same latents.
 """
 
 from __future__ import annotations
@@ -15,7 +21,20 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
-    p.add_argument("--pose", required=True, help="conditioning pose file, or a shipped example name")
+    p.add_argument(
+        "--pose",
+        required=True,
+        help="conditioning pose file, a shipped example name, or a BVH take (.bvh)",
+    )
+    which = p.add_mutually_exclusive_group()
+    which.add_argument(
+        "--frame", type=int, default=None, help="the frame of a .bvh --pose (0-based)"
+    )
+    which.add_argument(
+        "--frames",
+        default=None,
+        help="frames A-B (inclusive, 0-based) of a .bvh --pose, one folder each",
+    )
     p.add_argument("--samples", type=int, default=8, help="number of reactions (1..1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -23,24 +42,34 @@ def add_arguments(p):
     p.add_argument("--refine", action="store_true", help="exact SDF refine of R (C held fixed)")
     p.add_argument("--weights", default=None, help="weights folder (default: the shipped weights)")
     p.add_argument("--body", default="open", help="'open' (default), 'smpl', or a body file")
-    p.add_argument("--metrics", choices=("auto", "exact", "estimate"), default="auto",
-                   help="exact voxel metrics need the [train] extra (igl); estimate is numpy-only")
+    p.add_argument(
+        "--metrics",
+        choices=("auto", "exact", "estimate"),
+        default="auto",
+        help="exact voxel metrics need the [train] extra (igl); estimate is numpy-only",
+    )
     p.add_argument("--no-png", dest="png", action="store_false", help="skip the contact sheet")
-    p.add_argument("--overwrite", action="store_true", help="replace files of an earlier run in --out")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace files of an earlier run in --out"
+    )
 
 
 def pair_metrics(body, pose_c, pose_r, mode: str, estimate: dict | None = None) -> dict:
     """Inter, IoU, min distance, contact: exact (igl) when available/asked, else the estimate."""
     if mode in ("auto", "exact"):
         try:
-            from gnochi_core.collision.metrics import check_pair
+            from gnochi_core.collision.metrics.check import check_pair
 
             m = check_pair(body, pose_c, pose_r)
         except ImportError as e:  # igl is in the [train] extra, not in the numpy-only runtime
             if mode == "exact":
-                raise ValueError(f"--metrics exact needs the [train] extra ({e}); pip install -e '.[train]'") from None
+                raise ValueError(
+                    f"--metrics exact needs the [train] extra ({e}); pip install -e '.[train]'"
+                ) from None
         else:
-            return {k: m[k] for k in ("inter_cm3", "iou", "min_distance_m", "contact")} | {"metrics": "exact"}
+            return {k: m[k] for k in ("inter_cm3", "iou", "min_distance_m", "contact")} | {
+                "metrics": "exact"
+            }
     return dict(estimate) | {"metrics": "estimate"}
 
 
@@ -48,63 +77,221 @@ def prepare_out(out: Path, names: list[str], overwrite: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
     clash = [n for n in names if (out / n).exists()]
     if clash and not overwrite:
-        raise FileExistsError(f"{out} already holds {clash[0]} (and {len(clash) - 1} more); "
-                              "choose another --out or pass --overwrite")
+        raise FileExistsError(
+            f"{out} already holds {clash[0]} (and {len(clash) - 1} more); "
+            "choose another --out or pass --overwrite"
+        )
 
 
-def run(args) -> dict:
-    from gnochi_core.copilot import Copilot
-    from gnochi_core.data.examples import resolve_pose
-    from gnochi_core.data.posefile import write_pose
+def _sample_names(n: int, png: bool) -> list[str]:
+    names = [f"sample_{i:03d}{ext}" for i in range(n) for ext in (".json", ".glb")]
+    return names + ["summary.json"] + (["sheet.png"] if png else [])
+
+
+def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict], str | None]:
+    """Each reaction's pose, GLB and metrics into `out`, and the sheet: (samples, png path)."""
+    from gnochi_core.io.posefile import write_pose
     from gnochi_core.render import GREEN, PURPLE
     from gnochi_core.render.glb import write_glb
-    from gnochi_core.util import atomic_write_json
-
-    pose_c = resolve_pose(args.pose)
-    t0 = time.perf_counter()
-    cp = Copilot.from_files(body=args.body, weights=args.weights)
-    reactions = cp.generate(pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine)
-    seconds = time.perf_counter() - t0
-    names = [f"sample_{i:03d}{ext}" for i in range(len(reactions)) for ext in (".json", ".glb")]
-    names += ["summary.json"] + (["sheet.png"] if args.png else [])
-    prepare_out(args.out, names, args.overwrite)
 
     oc = cp.body.forward(pose_c.axis_angle, pose_c.transl)
-    mesh_c = {"vertices": oc.vertices, "faces": cp.body.faces, "color": PURPLE, "name": "conditioning"}
+    mesh_c = {
+        "vertices": oc.vertices,
+        "faces": cp.body.faces,
+        "color": PURPLE,
+        "name": "conditioning",
+    }
     samples, scenes, labels = [], [], []
     for r in reactions:
         vr = cp.body.forward(r.pose.axis_angle, r.pose.transl).vertices
         mesh_r = {"vertices": vr, "faces": cp.body.faces, "color": GREEN, "name": "reaction"}
-        est = {"inter_cm3": r.inter_cm3, "iou": r.iou, "min_distance_m": r.min_distance_m,
-               "contact": r.contact}
+        est = {
+            "inter_cm3": r.inter_cm3,
+            "iou": r.iou,
+            "min_distance_m": r.min_distance_m,
+            "contact": r.contact,
+        }
         m = pair_metrics(cp.body, pose_c, r.pose, args.metrics, est)
         d = r.to_dict() | m
         samples.append(d)
-        write_pose(args.out / f"sample_{r.index:03d}.json", r.pose)
-        write_glb(args.out / f"sample_{r.index:03d}.glb", [mesh_c, mesh_r])
+        write_pose(out / f"sample_{r.index:03d}.json", r.pose)
+        write_glb(out / f"sample_{r.index:03d}.glb", [mesh_c, mesh_r])
         scenes.append([mesh_c, mesh_r])
         labels.append(f"#{r.index} {m['inter_cm3']:.0f}cm3 {100 * m['min_distance_m']:.1f}cm")
-    result = {"pose": str(args.pose), "seed": args.seed, "fix": args.fix, "refine": args.refine,
-              "samples": samples, "seconds": seconds, "out": str(args.out)}
+    png = None
     if args.png:
         from gnochi_core.render.grid import render_grid
         from gnochi_core.render.png import write_png
 
         ncols = min(4, len(scenes))
-        write_png(args.out / "sheet.png", render_grid(scenes, ncols=ncols, labels=labels))
-        result["png"] = str(args.out / "sheet.png")
+        write_png(out / "sheet.png", render_grid(scenes, ncols=ncols, labels=labels))
+        png = str(out / "sheet.png")
+    return samples, png
+
+
+def run(args) -> dict:
+    if str(args.pose).lower().endswith(".bvh"):
+        return _run_bvh(args)
+    if args.frame is not None or args.frames is not None:
+        raise ValueError(
+            f"--frame/--frames pick frames of a BVH take, but --pose {args.pose} is "
+            "not a .bvh file; drop them or pass a .bvh take"
+        )
+    from gnochi_core.copilot.copilot import Copilot
+    from gnochi_core.io.examples import resolve_pose
+    from gnochi_core.util.files import atomic_write_json
+
+    pose_c = resolve_pose(args.pose)
+    t0 = time.perf_counter()
+    cp = Copilot.from_files(body=args.body, weights=args.weights)
+    reactions = cp.generate(
+        pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine
+    )
+    seconds = time.perf_counter() - t0
+    prepare_out(args.out, _sample_names(len(reactions), args.png), args.overwrite)
+    samples, png = _write_reactions(cp, pose_c, reactions, args, args.out)
+    result = {
+        "pose": str(args.pose),
+        "seed": args.seed,
+        "fix": args.fix,
+        "refine": args.refine,
+        "samples": samples,
+        "seconds": seconds,
+        "out": str(args.out),
+    }
+    if png is not None:
+        result["png"] = png
     atomic_write_json(args.out / "summary.json", result)
     return result
 
 
-def format_text(r: dict) -> str:
+def _bvh_frames(args, path: Path, num_frames: int):
+    """(frame indices, the flag that chose them) for a .bvh --pose."""
+    from gnochi_core.cli.pose import parse_frame_range
+    from gnochi_core.io.bvh_pose import select_frames
+
+    if args.frame is not None:
+        return select_frames(args.frame, num_frames, path, "--frame"), "--frame"
+    if args.frames is not None:
+        return select_frames(
+            parse_frame_range(args.frames), num_frames, path, "--frames"
+        ), "--frames"
+    if num_frames == 1:
+        return select_frames(0, 1, path), "--frame"
+    raise ValueError(
+        f"--pose {path}: the take has {num_frames} frames; choose one with "
+        f"--frame N or several with --frames A-B (0-based, valid 0-{num_frames - 1})"
+    )
+
+
+def _run_bvh(args) -> dict:
+    from gnochi_core.cli.pose import check_bvh_path
+    from gnochi_core.copilot.copilot import Copilot
+    from gnochi_core.io.bvh_pose import import_bvh_poses, load_take
+    from gnochi_core.io.posefile import write_pose
+    from gnochi_core.util.files import atomic_write_json
+
+    path = Path(args.pose)
+    check_bvh_path(path, "--pose")
+    bvh = load_take(path)
+    idx, _ = _bvh_frames(args, path, bvh.num_frames)
+    if not 1 <= args.samples <= 1000:
+        raise ValueError(f"--samples must be 1..1000, got {args.samples}")
+    folders = [f"frame_{int(f):04d}" for f in idx]
+    names = _sample_names(args.samples, args.png) + ["conditioning.json"]
+    for folder in folders:  # refuse before anything is written
+        clash = [n for n in names if (args.out / folder / n).exists()]
+        if clash and not args.overwrite:
+            raise FileExistsError(
+                f"{args.out / folder} already holds {clash[0]}; choose another "
+                "--out or pass --overwrite"
+            )
+    if (args.out / "summary.json").exists() and not args.overwrite:
+        raise FileExistsError(
+            f"{args.out} already holds summary.json; choose another --out or pass --overwrite"
+        )
+    t0 = time.perf_counter()
+    cp = Copilot.from_files(body=args.body, weights=args.weights)
+    poses, info = import_bvh_poses(path, cp.body, frames=idx, bvh=bvh)
+    frames = []
+    for f, folder, pose_c in zip(idx, folders, poses):
+        out = args.out / folder
+        out.mkdir(parents=True, exist_ok=True)
+        t1 = time.perf_counter()
+        reactions = cp.generate(
+            pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine
+        )
+        seconds = time.perf_counter() - t1
+        write_pose(out / "conditioning.json", pose_c)
+        samples, png = _write_reactions(cp, pose_c, reactions, args, out)
+        one = {
+            "pose": str(args.pose),
+            "frame": int(f),
+            "seed": args.seed,
+            "fix": args.fix,
+            "refine": args.refine,
+            "samples": samples,
+            "seconds": seconds,
+            "out": str(out),
+        }
+        if png is not None:
+            one["png"] = png
+        atomic_write_json(out / "summary.json", one)
+        frames.append(one)
+    result = {
+        "pose": str(args.pose),
+        "bvh": {
+            "preset": info["preset"],
+            "num_frames": info["num_frames"],
+            "frame_time": info["frame_time"],
+        },
+        "frames": frames,
+        "seed": args.seed,
+        "fix": args.fix,
+        "refine": args.refine,
+        "seconds": time.perf_counter() - t0,
+        "out": str(args.out),
+    }
+    atomic_write_json(args.out / "summary.json", result)
+    return result
+
+
+def _table(r: dict) -> list[str]:
     head = f"{'#':>3} {'Inter cm3':>10} {'IoU e3':>8} {'min dist cm':>12} {'contact':>8} {'prior E':>8}"
-    lines = [f"{len(r['samples'])} reactions to {r['pose']} (seed {r['seed']}, "
-             f"CapFix {'on' if r['fix'] else 'off'}, refine {'on' if r['refine'] else 'off'}) "
-             f"in {r['seconds']:.2f} s; metrics: {r['samples'][0]['metrics']}", head]
+    lines = [head]
     for s in r["samples"]:
-        lines.append(f"{s['index']:3d} {s['inter_cm3']:10.2f} {1e3 * s['iou']:8.3f} "
-                     f"{100 * s['min_distance_m']:12.2f} {'yes' if s['contact'] else 'no':>8} "
-                     f"{s['prior_energy']:8.2f}")
-    lines.append(f"wrote {r['out']}/sample_*.json, sample_*.glb" + (", sheet.png" if "png" in r else ""))
+        lines.append(
+            f"{s['index']:3d} {s['inter_cm3']:10.2f} {1e3 * s['iou']:8.3f} "
+            f"{100 * s['min_distance_m']:12.2f} {'yes' if s['contact'] else 'no':>8} "
+            f"{s['prior_energy']:8.2f}"
+        )
+    return lines
+
+
+def format_text(r: dict) -> str:
+    if "frames" in r:
+        lines = []
+        for fr in r["frames"]:
+            lines.append(
+                f"frame {fr['frame']} of {r['pose']}: {len(fr['samples'])} reactions "
+                f"(seed {r['seed']}, CapFix {'on' if r['fix'] else 'off'}, refine "
+                f"{'on' if r['refine'] else 'off'}) in {fr['seconds']:.2f} s; metrics: "
+                f"{fr['samples'][0]['metrics']}"
+            )
+            lines += _table(fr)
+        lines.append(
+            f"wrote {r['out']}/frame_*/conditioning.json, sample_*.json, sample_*.glb"
+            + (", sheet.png" if r["frames"] and "png" in r["frames"][0] else "")
+            + f"; {r['out']}/summary.json"
+        )
+        return "\n".join(lines)
+    lines = [
+        f"{len(r['samples'])} reactions to {r['pose']} (seed {r['seed']}, "
+        f"CapFix {'on' if r['fix'] else 'off'}, refine {'on' if r['refine'] else 'off'}) "
+        f"in {r['seconds']:.2f} s; metrics: {r['samples'][0]['metrics']}"
+    ]
+    lines += _table(r)
+    lines.append(
+        f"wrote {r['out']}/sample_*.json, sample_*.glb" + (", sheet.png" if "png" in r else "")
+    )
     return "\n".join(lines)

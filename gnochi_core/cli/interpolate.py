@@ -12,7 +12,9 @@ import numpy as np
 
 
 def add_arguments(p):
-    p.add_argument("--pose", required=True, help="conditioning pose file, or a shipped example name")
+    p.add_argument(
+        "--pose", required=True, help="conditioning pose file, or a shipped example name"
+    )
     p.add_argument("--seed-a", type=int, required=True)
     p.add_argument("--seed-b", type=int, required=True)
     p.add_argument("--steps", type=int, default=8)
@@ -25,9 +27,9 @@ def add_arguments(p):
 
 def run(args) -> dict:
     from gnochi_core.cli.generate import prepare_out
-    from gnochi_core.copilot import Copilot
-    from gnochi_core.data.examples import resolve_pose
-    from gnochi_core.data.posefile import write_pose
+    from gnochi_core.copilot.copilot import Copilot
+    from gnochi_core.io.examples import resolve_pose
+    from gnochi_core.io.posefile import write_pose
     from gnochi_core.render import GREEN, PURPLE
     from gnochi_core.render.grid import render_grid
     from gnochi_core.render.png import write_png
@@ -46,7 +48,7 @@ def run(args) -> dict:
     oc = cp.body.forward(pose_c.axis_angle, pose_c.transl)
     mesh_c = {"vertices": oc.vertices, "faces": cp.body.faces, "color": PURPLE}
     scenes, steps = [], []
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.pose import Pose
 
     for i, t in enumerate(ts):
         pose = Pose(aa[i], tr[i], body=pose_c.body)
@@ -54,12 +56,22 @@ def run(args) -> dict:
         vr = cp.body.forward(aa[i], tr[i]).vertices
         scenes.append([mesh_c, {"vertices": vr, "faces": cp.body.faces, "color": GREEN}])
         steps.append({"t": float(t), "file": f"step_{i:02d}.json"})
-    img = render_grid(scenes, ncols=args.steps, labels=[f"t={t:.2f}" for t in ts], shared_camera=True)
+    img = render_grid(
+        scenes, ncols=args.steps, labels=[f"t={t:.2f}" for t in ts], shared_camera=True
+    )
     write_png(args.out / "filmstrip.png", img)
-    return {"pose": str(args.pose), "seed_a": args.seed_a, "seed_b": args.seed_b,
-            "steps": steps, "png": str(args.out / "filmstrip.png"), "out": str(args.out)}
+    return {
+        "pose": str(args.pose),
+        "seed_a": args.seed_a,
+        "seed_b": args.seed_b,
+        "steps": steps,
+        "png": str(args.out / "filmstrip.png"),
+        "out": str(args.out),
+    }
 
 
 def format_text(r: dict) -> str:
-    return (f"{len(r['steps'])} steps from seed {r['seed_a']} to seed {r['seed_b']} on {r['pose']}\n"
-            f"wrote {r['out']}/step_*.json and {r['png']}")
+    return (
+        f"{len(r['steps'])} steps from seed {r['seed_a']} to seed {r['seed_b']} on {r['pose']}\n"
+        f"wrote {r['out']}/step_*.json and {r['png']}"
+    )

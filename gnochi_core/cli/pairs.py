@@ -3,7 +3,7 @@
 - ``gnochi pairs synth --archetype NAME|all --n N --seed S --out DIR [--no-resolve]``: one
   gnochi-pair/1 JSON per pair (world placement, meta {source, archetype, group, ...}) plus
   manifest.json (per archetype: attempts, rejection reasons, diversity, seconds).
-- ``gnochi pairs import-bvh A.bvh B.bvh --out DIR``: `gnochi_core.data.bvh_pairs.import_bvh_pair`.
+- ``gnochi pairs import-bvh A.bvh B.bvh --out DIR``: `gnochi_core.dataset.bvh_pairs.import_bvh_pair`.
 - ``gnochi pairs show DIR --png X [--per-archetype K]``: a contact sheet, conditioning person
   (a) purple and reaction person (b) green, as in the paper's figures.
 """
@@ -29,10 +29,13 @@ def add_arguments(p):
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--out", type=Path, required=True, help="output folder")
     s.add_argument("--batch", type=int, default=32, help="samples optimized together")
-    s.add_argument("--no-resolve", action="store_true",
-                   help="reject interpenetrating samples instead of running the SDF penalty "
-                        "resolver on them (gnochi_core.collision.resolver) before the final "
-                        "check")
+    s.add_argument(
+        "--no-resolve",
+        action="store_true",
+        help="reject interpenetrating samples instead of running the SDF penalty "
+        "resolver on them (gnochi_core.collision.resolver.solver) before the final "
+        "check",
+    )
     s.add_argument("--body", default="open", help="'open', 'smpl' or a body file")
     add_json_flag(s)
     s.set_defaults(_pairs=_run_synth)
@@ -52,8 +55,12 @@ def add_arguments(p):
     v = sub.add_parser("show", help="a contact sheet of a pairs folder")
     v.add_argument("dir", type=Path, help="a folder written by `pairs synth` or `import-bvh`")
     v.add_argument("--png", type=Path, required=True)
-    v.add_argument("--per-archetype", type=int, default=3,
-                   help="at most this many pairs per archetype (0 = all)")
+    v.add_argument(
+        "--per-archetype",
+        type=int,
+        default=3,
+        help="at most this many pairs per archetype (0 = all)",
+    )
     v.add_argument("--ncols", type=int, default=6)
     v.add_argument("--cell", default="300x340", help="cell size WxH in pixels")
     v.add_argument("--body", default="open")
@@ -67,17 +74,20 @@ def run(args) -> dict:
 
 # ----------------------------------------------------------------------------- synth
 def _write_pairs_dir(folder: Path, pairs, manifest: dict) -> dict:
-    from gnochi_core.data.pairs_io import write_pairs_dir
+    from gnochi_core.io.pairs_folder import write_pairs_dir
 
     return write_pairs_dir(folder, pairs, manifest)
 
 
 def _run_synth(args) -> dict:
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.data import synth
+    from gnochi_core.synth import synthesizer as synth
 
-    names = synth.archetype_names() if args.archetype == "all" else \
-        [a.strip() for a in args.archetype.split(",") if a.strip()]
+    names = (
+        synth.archetype_names()
+        if args.archetype == "all"
+        else [a.strip() for a in args.archetype.split(",") if a.strip()]
+    )
     for n in names:
         synth.get_archetype(n)  # a clear error for unknown names
     if args.n < 1:
@@ -89,60 +99,92 @@ def _run_synth(args) -> dict:
 
     def progress(results):
         done = sum(len(r.pairs) for r in results.values())
-        log.info("synth: %d / %d pairs (%.0f s)", done, args.n * len(names),
-                 time.perf_counter() - t0)
+        log.info(
+            "synth: %d / %d pairs (%.0f s)", done, args.n * len(names), time.perf_counter() - t0
+        )
 
-    results = synth.run_synth_many(names, args.n, args.seed, body=body, resolve=resolve,
-                                   batch=args.batch, progress=progress)
+    results = synth.run_synth_many(
+        names, args.n, args.seed, body=body, resolve=resolve, batch=args.batch, progress=progress
+    )
     for name, res in results.items():
-        log.info("%s: %d pairs, %d attempts, rejected %s", name, len(res.pairs), res.attempts,
-                 dict(res.rejected))
+        log.info(
+            "%s: %d pairs, %d attempts, rejected %s",
+            name,
+            len(res.pairs),
+            res.attempts,
+            dict(res.rejected),
+        )
         pairs.extend(res.pairs)
         per[name] = res.summary()
     seconds = time.perf_counter() - t0
     manifest = {
-        "source": "synth", "body": args.body, "seed": args.seed, "n": args.n,
-        "archetypes": per, "seconds": round(seconds, 3),
+        "source": "synth",
+        "body": args.body,
+        "seed": args.seed,
+        "n": args.n,
+        "archetypes": per,
+        "seconds": round(seconds, 3),
         "pairs_per_min": round(60.0 * len(pairs) / max(seconds, 1e-9), 2),
         "groups": sorted({p.meta["group"] for p in pairs}),
     }
     written = _write_pairs_dir(args.out, pairs, manifest)
     attempts = sum(r["attempts"] for r in per.values())
-    return {"out": str(args.out), "pairs": len(pairs), "attempts": attempts,
-            "rejection_rate": round(1.0 - len(pairs) / max(attempts, 1), 4),
-            "seconds": manifest["seconds"], "pairs_per_min": manifest["pairs_per_min"],
-            "archetypes": per, "files": len(written["files"])}  # fmt: skip
+    return {
+        "out": str(args.out),
+        "pairs": len(pairs),
+        "attempts": attempts,
+        "rejection_rate": round(1.0 - len(pairs) / max(attempts, 1), 4),
+        "seconds": manifest["seconds"],
+        "pairs_per_min": manifest["pairs_per_min"],
+        "archetypes": per,
+        "files": len(written["files"]),
+    }
 
 
 # ----------------------------------------------------------------------------- bvh
 def _run_import_bvh(args) -> dict:
     try:
-        from gnochi_core.data import bvh_pairs
+        from gnochi_core.dataset import bvh_pairs
     except ModuleNotFoundError as e:
-        if e.name != "gnochi_core.data.bvh_pairs":
+        if e.name != "gnochi_core.dataset.bvh_pairs":
             raise
-        raise ValueError("import-bvh needs gnochi_core.data.bvh_pairs, which this checkout "
-                         "lacks") from None
+        raise ValueError(
+            "import-bvh needs gnochi_core.dataset.bvh_pairs, which this checkout lacks"
+        ) from None
     for p in (args.bvh_a, args.bvh_b):
         if not p.is_file():
             raise FileNotFoundError(f"BVH file not found: {p}")
-    kw = {"subsample": args.subsample, "max_pairs": args.max_pairs, "up": args.up,
-          "scale": None if args.scale is None else
-          (args.scale if args.scale == "auto" else float(args.scale))}
+    kw = {
+        "subsample": args.subsample,
+        "max_pairs": args.max_pairs,
+        "up": args.up,
+        "scale": None
+        if args.scale is None
+        else (args.scale if args.scale == "auto" else float(args.scale)),
+    }
     kw = {k: v for k, v in kw.items() if v is not None}
     if hasattr(bvh_pairs, "import_bvh_pair_to_dir"):
-        manifest = bvh_pairs.import_bvh_pair_to_dir(args.bvh_a, args.bvh_b, args.out, args.body,
-                                                    **kw)
+        manifest = bvh_pairs.import_bvh_pair_to_dir(
+            args.bvh_a, args.bvh_b, args.out, args.body, **kw
+        )
     else:
         pairs = bvh_pairs.import_bvh_pair(args.bvh_a, args.bvh_b, args.body, **kw)
         manifest = _write_pairs_dir(args.out, pairs, {"source": "bvh"})
-    return {"out": str(args.out), "pairs": int(manifest.get("count", 0)),
-            "manifest": {k: v for k, v in manifest.items() if k != "files"}}
+    return {
+        "out": str(args.out),
+        "pairs": int(manifest.get("count", 0)),
+        "manifest": {k: v for k, v in manifest.items() if k != "files"},
+    }
 
 
 # ----------------------------------------------------------------------------- show
-def pair_view(joints_a: np.ndarray, joints_b: np.ndarray, aa_root_a: np.ndarray,
-              elevation: float = 12.0, toward_front: float = 30.0) -> tuple[float, float]:
+def pair_view(
+    joints_a: np.ndarray,
+    joints_b: np.ndarray,
+    aa_root_a: np.ndarray,
+    elevation: float = 12.0,
+    toward_front: float = 30.0,
+) -> tuple[float, float]:
     """(azimuth_deg, elevation_deg) that shows a pair side by side: looking across the line
     joining the two pelvises, from the side A faces, turned `toward_front` degrees to A's
     front. joints_*: (24, 3) posed joints; aa_root_a: (3,) A's global orientation."""
@@ -166,8 +208,9 @@ def pair_view(joints_a: np.ndarray, joints_b: np.ndarray, aa_root_a: np.ndarray,
     return float(np.degrees(np.arctan2(e[0], e[1]))), float(elevation)
 
 
-def render_pair_sheet(body, pairs, labels=None, ncols: int = 6, cell=(300, 340),
-                      supersample: int = 1) -> np.ndarray:
+def render_pair_sheet(
+    body, pairs, labels=None, ncols: int = 6, cell=(300, 340), supersample: int = 1
+) -> np.ndarray:
     """(H, W, 3) uint8 contact sheet: each pair in its own cell, a purple, b green, viewed
     by `pair_view`. body: a `Body`."""
     from gnochi_core.render import GREEN, PURPLE, render_meshes
@@ -179,25 +222,29 @@ def render_pair_sheet(body, pairs, labels=None, ncols: int = 6, cell=(300, 340),
     ncols = max(1, min(ncols, len(pairs)))
     nrows = -(-len(pairs) // ncols)
     line = 2
-    sheet = np.full((nrows * ch + (nrows - 1) * line, ncols * cw + (ncols - 1) * line, 3), 205,
-                    dtype=np.uint8)
+    sheet = np.full(
+        (nrows * ch + (nrows - 1) * line, ncols * cw + (ncols - 1) * line, 3), 205, dtype=np.uint8
+    )
     for i, pr in enumerate(pairs):
         oa = body.forward(pr.a.axis_angle, pr.a.transl)
         ob = body.forward(pr.b.axis_angle, pr.b.transl)
         view = pair_view(oa.joints, ob.joints, pr.a.axis_angle[0])
-        meshes = [{"vertices": oa.vertices, "faces": body.faces, "color": PURPLE, "name": "a"},
-                  {"vertices": ob.vertices, "faces": body.faces, "color": GREEN, "name": "b"}]
+        meshes = [
+            {"vertices": oa.vertices, "faces": body.faces, "color": PURPLE, "name": "a"},
+            {"vertices": ob.vertices, "faces": body.faces, "color": GREEN, "name": "b"},
+        ]
         img = render_meshes(meshes, cw, ch, view, supersample=supersample)
         if labels is not None and labels[i]:
-            draw_text(img, str(labels[i]).upper(), 5, 5, (40, 40, 48), scale=1,
-                      background=(255, 255, 255))
+            draw_text(
+                img, str(labels[i]).upper(), 5, 5, (40, 40, 48), scale=1, background=(255, 255, 255)
+            )
         r, c = divmod(i, ncols)
         y, x = r * (ch + line), c * (cw + line)
-        sheet[y:y + ch, x:x + cw] = img
+        sheet[y : y + ch, x : x + cw] = img
     for i in range(len(pairs), nrows * ncols):
         r, c = divmod(i, ncols)
         y, x = r * (ch + line), c * (cw + line)
-        sheet[y:y + ch, x:x + cw] = 255
+        sheet[y : y + ch, x : x + cw] = 255
     return sheet
 
 
@@ -212,7 +259,7 @@ def _pair_label(pr) -> str:
 def _run_show(args) -> dict:
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.data.pairs_io import read_pairs_dir
+    from gnochi_core.io.pairs_folder import read_pairs_dir
     from gnochi_core.render import write_png
 
     pairs, manifest = read_pairs_dir(args.dir)
@@ -232,9 +279,14 @@ def _run_show(args) -> dict:
     sheet = render_pair_sheet(body, keep, [_pair_label(p) for p in keep], args.ncols, (cw, ch))
     write_png(args.png, sheet)
     log.info("wrote %s (%d pairs)", args.png, len(keep))
-    return {"png": str(args.png), "pairs": len(keep), "of": len(pairs),
-            "width": int(sheet.shape[1]), "height": int(sheet.shape[0]),
-            "source": manifest.get("source")}
+    return {
+        "png": str(args.png),
+        "pairs": len(keep),
+        "of": len(pairs),
+        "width": int(sheet.shape[1]),
+        "height": int(sheet.shape[0]),
+        "source": manifest.get("source"),
+    }
 
 
 def format_text(r: dict) -> str:
@@ -243,10 +295,14 @@ def format_text(r: dict) -> str:
     if "manifest" in r:
         return f"wrote {r['pairs']} pairs to {r['out']}"
     if "archetypes" in r:
-        lines = [f"wrote {r['pairs']} pairs to {r['out']} in {r['seconds']:.1f} s "
-                 f"({r['pairs_per_min']:.1f} pairs/min), rejection rate {r['rejection_rate']:.0%}"]
+        lines = [
+            f"wrote {r['pairs']} pairs to {r['out']} in {r['seconds']:.1f} s "
+            f"({r['pairs_per_min']:.1f} pairs/min), rejection rate {r['rejection_rate']:.0%}"
+        ]
         for name, s in r["archetypes"].items():
-            lines.append(f"  {name:20s} {s['pairs']:4d}/{s['attempts']:<4d} rejected "
-                         f"{s['rejected']} diversity {s['diversity_m']:.3f} m")
+            lines.append(
+                f"  {name:20s} {s['pairs']:4d}/{s['attempts']:<4d} rejected "
+                f"{s['rejected']} diversity {s['diversity_m']:.3f} m"
+            )
         return "\n".join(lines)
     return str(r)

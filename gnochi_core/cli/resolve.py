@@ -1,4 +1,4 @@
-"""`gnochi resolve --pair P --out Q [--json]`: the SDF penalty resolver on a pair (paper §3.2).
+"""`gnochi resolve --pair P --out Q [--json]`: the SDF penalty resolver on a pair (paper 3.2).
 
 Reads a gnochi-pair/1 file (world coordinates), pushes the two bodies out of each other with
 the penalty resolver, writes the resolved pair, and reports the exact check of the pair before
@@ -15,14 +15,27 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(p):
-    p.add_argument("--pair", required=True, type=Path, help="pair file (gnochi-pair/1 .json or .npz)")
-    p.add_argument("--out", required=True, type=Path, help="write the resolved pair here (.json or .npz)")
-    p.add_argument("--body", default=None,
-                   help="'open', 'smpl' (GNOCHI_SMPL_PATH) or a body file (default: the pair's body)")
-    p.add_argument("--sdf", default="auto", choices=("auto", "fast", "exact"),
-                   help="signed distance: numpy grids (fast), libigl (exact), or fast when available")
+    p.add_argument(
+        "--pair", required=True, type=Path, help="pair file (gnochi-pair/1 .json or .npz)"
+    )
+    p.add_argument(
+        "--out", required=True, type=Path, help="write the resolved pair here (.json or .npz)"
+    )
+    p.add_argument(
+        "--body",
+        default=None,
+        help="'open', 'smpl' (GNOCHI_SMPL_PATH) or a body file (default: the pair's body)",
+    )
+    p.add_argument(
+        "--sdf",
+        default="auto",
+        choices=("auto", "fast", "exact"),
+        help="signed distance: numpy grids (fast), libigl (exact), or fast when available",
+    )
     p.add_argument("--fixed", default="", choices=("", "a", "b"), help="hold this body still")
-    p.add_argument("--max-steps", type=int, default=None, help="step limit (default: the resolver's)")
+    p.add_argument(
+        "--max-steps", type=int, default=None, help="step limit (default: the resolver's)"
+    )
     p.add_argument("--no-check", action="store_true", help="skip the exact before/after checks")
 
 
@@ -31,9 +44,13 @@ def run(args) -> dict:
 
     from gnochi_core.body.model import Body
     from gnochi_core.body.registry import load_body_data
-    from gnochi_core.collision.resolver import ResolverConfig, joint_rotation_change, resolve_pair
-    from gnochi_core.collision.resolver_check import pair_checker
-    from gnochi_core.data.posefile import read_pair, write_pair
+    from gnochi_core.collision.metrics.check import pair_checker
+    from gnochi_core.collision.resolver.solver import (
+        ResolverConfig,
+        joint_rotation_change,
+        resolve_pair,
+    )
+    from gnochi_core.io.posefile import read_pair, write_pair
 
     if args.out.suffix.lower() not in (".json", ".npz"):
         raise ValueError(f"--out must end in .json or .npz, got {args.out}")
@@ -49,8 +66,10 @@ def run(args) -> dict:
     out, r = resolve_pair(body, pair, fixed=fixed, config=config)
     write_pair(args.out, out)
     log.info("wrote %s", args.out)
-    rot = [joint_rotation_change(p.axis_angle, q.axis_angle, range(1, 24))
-           for p, q in ((pair.a, out.a), (pair.b, out.b))]  # fmt: skip
+    rot = [
+        joint_rotation_change(p.axis_angle, q.axis_angle, range(1, 24))
+        for p, q in ((pair.a, out.a), (pair.b, out.b))
+    ]
     check = None if args.no_check else pair_checker(body)
     result = {
         "before": None if check is None else check(pair.a, pair.b),
@@ -62,9 +81,14 @@ def run(args) -> dict:
         "penetrating_after": r.penetrating_after,
         "self_penetrating_before": r.self_penetrating_before,
         "self_penetrating_after": r.self_penetrating_after,
-        "joint_rotation_change_deg": {"a": float(np.degrees(rot[0])), "b": float(np.degrees(rot[1]))},
-        "transl_change_m": {"a": float(np.linalg.norm(out.a.transl - pair.a.transl)),
-                            "b": float(np.linalg.norm(out.b.transl - pair.b.transl))},
+        "joint_rotation_change_deg": {
+            "a": float(np.degrees(rot[0])),
+            "b": float(np.degrees(rot[1])),
+        },
+        "transl_change_m": {
+            "a": float(np.linalg.norm(out.a.transl - pair.a.transl)),
+            "b": float(np.linalg.norm(out.b.transl - pair.b.transl)),
+        },
         "sdf": args.sdf,
         "out": str(args.out),
     }
@@ -72,13 +96,17 @@ def run(args) -> dict:
 
 
 def format_text(r: dict) -> str:
-    lines = [f"resolved in {r['steps']} steps, {r['seconds']:.3f} s"
-             f"{'' if r['converged'] else ' (step limit reached: some vertices still penetrate)'}"]
+    lines = [
+        f"resolved in {r['steps']} steps, {r['seconds']:.3f} s"
+        f"{'' if r['converged'] else ' (step limit reached: some vertices still penetrate)'}"
+    ]
     for k in ("before", "after"):
         c = r[k]
         if c is not None:
-            lines.append(f"  {k:6s} inter {c['inter_cm3']:8.2f} cm3  min distance "
-                         f"{100 * c['min_distance_m']:6.2f} cm  contact {c['contact']}")
+            lines.append(
+                f"  {k:6s} inter {c['inter_cm3']:8.2f} cm3  min distance "
+                f"{100 * c['min_distance_m']:6.2f} cm  contact {c['contact']}"
+            )
     rot = r["joint_rotation_change_deg"]
     lines.append(f"  mean joint rotation change: a {rot['a']:.2f} deg, b {rot['b']:.2f} deg")
     lines.append(f"  wrote {r['out']}")

@@ -1,4 +1,4 @@
-"""Capsule proxies: 24 per body, one rigidly attached to each joint frame (paper §4.3).
+"""Capsule proxies: 24 per body, one rigidly attached to each joint frame (paper 4.3).
 
 A capsule is a segment [a, b] plus a radius. They are fitted once per body asset
 (`fit_capsules`), stored in `BodyData.capsules` as (24, 7) rows `[a_xyz, b_xyz, radius]` in
@@ -11,7 +11,7 @@ minus both radii; negative means overlap. Three implementations that agree:
 - `capsule_distance_matrix`: the fast path. One batched float64 matmul gathers every dot
   product a pair of segments needs (b, c, f and the squared start-to-start distance, both
   bodies centred on a shared point), then one clamped closed-form step (Ericson, *Real-Time
-  Collision Detection* §5.1.9) runs on preallocated, contiguous buffers, a cache-sized chunk
+  Collision Detection* 5.1.9) runs on preallocated, contiguous buffers, a cache-sized chunk
   of body pairs at a time. `dtype=np.float32` runs that elementwise part in float32 (about
   1.5x faster); as the dot products are formed in float64 and only then rounded, its error is
   ~10 µm on body pairs and at most ~0.3 mm at exact contact of metre-long segments.
@@ -26,24 +26,39 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..body.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
+from gnochi_core.body.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS
 
 __all__ = [
-    "fit_capsules", "fit_capsules_vertices", "pose_capsules", "capsule_distance_matrix",
-    "capsule_distance_plain", "capsule_distance_reference", "capsule_tolerance",
-    "capsule_mesh", "capsule_meshes", "capsule_point_distance",
-]  # fmt: skip
+    "fit_capsules",
+    "fit_capsules_vertices",
+    "pose_capsules",
+    "capsule_distance_matrix",
+    "capsule_distance_plain",
+    "capsule_distance_reference",
+    "capsule_tolerance",
+    "capsule_mesh",
+    "capsule_meshes",
+    "capsule_point_distance",
+]
 
 _EPS = 1e-12
 
 # Limb joints whose capsule runs along the bone to this child; the others use the principal axis.
 _LIMB_CHILD = {
-    "left_hip": "left_knee", "right_hip": "right_knee", "left_knee": "left_ankle",
-    "right_knee": "right_ankle", "left_ankle": "left_foot", "right_ankle": "right_foot",
-    "left_shoulder": "left_elbow", "right_shoulder": "right_elbow", "left_elbow": "left_wrist",
-    "right_elbow": "right_wrist", "left_wrist": "left_hand", "right_wrist": "right_hand",
+    "left_hip": "left_knee",
+    "right_hip": "right_knee",
+    "left_knee": "left_ankle",
+    "right_knee": "right_ankle",
+    "left_ankle": "left_foot",
+    "right_ankle": "right_foot",
+    "left_shoulder": "left_elbow",
+    "right_shoulder": "right_elbow",
+    "left_elbow": "left_wrist",
+    "right_elbow": "right_wrist",
+    "left_wrist": "left_hand",
+    "right_wrist": "right_hand",
     "neck": "head",
-}  # fmt: skip
+}
 
 
 # ------------------------------------------------------------------------------ fitting
@@ -51,8 +66,9 @@ def _rest_joints(data) -> np.ndarray:
     return np.asarray(data.J_regressor) @ np.asarray(data.v_template)
 
 
-def _capsule_iou_search(pts: np.ndarray, c: np.ndarray, u: np.ndarray, cell_volume: float,
-                        n_t: int = 64, n_r: int = 40):
+def _capsule_iou_search(
+    pts: np.ndarray, c: np.ndarray, u: np.ndarray, cell_volume: float, n_t: int = 64, n_r: int = 40
+):
     """Best capsule along the line c + t u for the point set `pts` (voxel centres of a part).
 
     Searches the radius over quantiles of the points' distance to the line and both ends
@@ -103,7 +119,7 @@ def fit_capsules(data, voxel: float = 0.005, method: str = "auto") -> np.ndarray
         raise ValueError(f"method must be 'auto', 'volume' or 'vertices', got {method!r}")
     if method == "vertices":
         return fit_capsules_vertices(data)
-    from .volume import interior_points
+    from gnochi_core.collision.metrics.volume import interior_points
 
     v = np.asarray(data.v_template, dtype=np.float64)
     try:
@@ -126,8 +142,10 @@ def fit_capsules(data, voxel: float = 0.005, method: str = "auto") -> np.ndarray
         p = pts[label == j]
         if len(p) < 16:
             if method == "volume":
-                raise ValueError(f"joint {JOINT_NAMES[j]} owns only {len(p)} interior voxels; "
-                                 "cannot fit a capsule (try a smaller voxel)")
+                raise ValueError(
+                    f"joint {JOINT_NAMES[j]} owns only {len(p)} interior voxels; "
+                    "cannot fit a capsule (try a smaller voxel)"
+                )
             out[j] = fit_capsules_vertices(data)[j]  # a part too thin for the lattice
             continue
         c = p.mean(0)
@@ -146,7 +164,9 @@ def fit_capsules(data, voxel: float = 0.005, method: str = "auto") -> np.ndarray
     return out
 
 
-def fit_capsules_vertices(data, min_weight: float = 0.5, radius_quantile: float = 0.75) -> np.ndarray:
+def fit_capsules_vertices(
+    data, min_weight: float = 0.5, radius_quantile: float = 0.75
+) -> np.ndarray:
     """(24, 7) capsules from each joint's dominant-weight vertices at rest (any mesh).
 
     The axis is the bone for limbs, else the principal direction of the part's vertices; the
@@ -161,7 +181,9 @@ def fit_capsules_vertices(data, min_weight: float = 0.5, radius_quantile: float 
         sel = (dom == j) & (data.weights[:, j] >= min_weight)
         pts = v[sel] if sel.sum() >= 8 else v[dom == j]
         if len(pts) < 4:
-            raise ValueError(f"joint {j} has only {len(pts)} dominant vertices; cannot fit a capsule")
+            raise ValueError(
+                f"joint {j} has only {len(pts)} dominant vertices; cannot fit a capsule"
+            )
         c = pts.mean(0)
         child = _LIMB_CHILD.get(JOINT_NAMES[j])
         if child is not None:
@@ -230,7 +252,9 @@ def capsule_distance_matrix(seg_a, rad_a, seg_b, rad_b, dtype=None, chunk: int =
     sa, sb = _check_segments("seg_a", seg_a), _check_segments("seg_b", seg_b)
     dt = np.dtype(dtype) if dtype is not None else np.result_type(sa, sb, np.float32)
     na, nb = sa.shape[-3], sb.shape[-3]
-    batch = np.broadcast_shapes(sa.shape[:-3], sb.shape[:-3], np.shape(rad_a)[:-1], np.shape(rad_b)[:-1])
+    batch = np.broadcast_shapes(
+        sa.shape[:-3], sb.shape[:-3], np.shape(rad_a)[:-1], np.shape(rad_b)[:-1]
+    )
     sa = np.broadcast_to(sa, batch + sa.shape[-3:]).reshape(-1, na, 2, 3)
     sb = np.broadcast_to(sb, batch + sb.shape[-3:]).reshape(-1, nb, 2, 3)
     ra = np.ascontiguousarray(_radii(rad_a, batch, na, dt).reshape(-1, na))
@@ -351,7 +375,7 @@ def capsule_distance_plain(seg_a, rad_a, seg_b, rad_b) -> np.ndarray:
     b = np.sum(d1 * d2, -1)
     c = np.sum(d1 * r, -1)
     f = np.sum(d2 * r, -1)
-    # Ericson §5.1.9, branch by branch: both, one or neither segment degenerate
+    # Ericson 5.1.9, branch by branch: both, one or neither segment degenerate
     pa, pe = a > _EPS, e > _EPS
     sa_ = np.where(pa, a, 1.0)
     se_ = np.where(pe, e, 1.0)
@@ -390,7 +414,7 @@ def capsule_distance_reference(seg_a, rad_a, seg_b, rad_b, spacing: float = 2e-4
             pb = samples(sb[j])
             best = np.inf
             for k in range(0, len(pa), 256):
-                d2 = ((pa[k:k + 256, None, :] - pb[None]) ** 2).sum(-1)
+                d2 = ((pa[k : k + 256, None, :] - pb[None]) ** 2).sum(-1)
                 best = min(best, float(d2.min()))
             out[i, j] = np.sqrt(best) - ra[i] - rb[j]
     return out
@@ -447,8 +471,9 @@ def capsule_mesh(a, b, r: float, n: int = 24) -> tuple[np.ndarray, np.ndarray]:
     th = np.linspace(0, 2 * np.pi, n, endpoint=False)
     verts = []
     for base, phi in rings:
-        ring = base + r * (np.cos(phi) * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v)
-                           + np.sin(phi) * w)  # fmt: skip
+        ring = base + r * (
+            np.cos(phi) * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * v) + np.sin(phi) * w
+        )
         verts.append(ring)
     V = np.concatenate(verts)
     F = []

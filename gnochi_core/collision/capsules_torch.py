@@ -48,8 +48,9 @@ def _closest_params(p1, d1, p2, d2):
     return s, t
 
 
-def capsule_distance_matrix(seg_a: torch.Tensor, rad_a: torch.Tensor, seg_b: torch.Tensor,
-                            rad_b: torch.Tensor) -> torch.Tensor:
+def capsule_distance_matrix(
+    seg_a: torch.Tensor, rad_a: torch.Tensor, seg_b: torch.Tensor, rad_b: torch.Tensor
+) -> torch.Tensor:
     """D (..., Na, Nb): segment distance minus radii. seg_*: (..., N, 2, 3); rad_*: (N,) or (..., N).
 
     Leading batch shapes broadcast; differentiable in all four inputs."""
@@ -62,7 +63,11 @@ def capsule_distance_matrix(seg_a: torch.Tensor, rad_a: torch.Tensor, seg_b: tor
         # centre on a shared point first, as the numpy path does, for float32 precision
         o = 0.5 * (p1[..., :1, :] + p2[..., :1, :])
         s, t = _closest_params(p1 - o, d1, p2 - o, d2)
-    diff = (p1[..., :, None, :] + s[..., None] * d1[..., :, None, :]
-            - p2[..., None, :, :] - t[..., None] * d2[..., None, :, :])  # fmt: skip
+    diff = (
+        p1[..., :, None, :]
+        + s[..., None] * d1[..., :, None, :]
+        - p2[..., None, :, :]
+        - t[..., None] * d2[..., None, :, :]
+    )
     dist = torch.linalg.vector_norm(diff, dim=-1)  # its gradient at 0 is 0, not NaN
     return dist - rad_a[..., :, None] - rad_b[..., None, :]

@@ -1,15 +1,11 @@
-"""Pose prior, cVAE and CapFix: numpy inference here, torch training in the ``train_*`` modules.
+"""Pose prior, cVAE and CapFix: numpy inference here, torch training in `train/`.
 
 Inference (numpy only, runs inside Blender)::
 
-    from gnochi_core.models import load_models
+    from gnochi_core.models.loader import load_models
     m = load_models()                      # the shipped weights (variant d: cVAE + CapFix)
     theta_r, r_r, t_r = m.react(theta_c_6d, z)   # (..., 23, 6), (..., 6), (..., 3)
 
 See `loader` for the weights folder layout and `weights_io` for the file format. Modules whose
-names end in ``_torch`` or start with ``train_`` need torch (the ``[train]`` extra).
+names end in ``_torch``, `losses` and everything in `train/` need torch (the ``[train]`` extra).
 """
-
-from .loader import Models, default_weights_dir, load_models
-
-__all__ = ["Models", "load_models", "default_weights_dir"]

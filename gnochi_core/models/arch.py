@@ -12,7 +12,7 @@ torch ``nn.Sequential``, so layer i is named ``f"{prefix}.{2*i}.weight"`` (out, 
 
 from __future__ import annotations
 
-from .config import THETA_DIM, CapFixConfig, CVAEConfig, PriorConfig
+from gnochi_core.models.config import THETA_DIM, CapFixConfig, CVAEConfig, PriorConfig
 
 KINDS = ("prior", "cvae", "capfix")
 
@@ -43,8 +43,13 @@ def mlp_shapes(prefix: str, dims: tuple[int, ...]) -> dict[str, tuple[int, ...]]
 
 
 def _bn(prefix: str, n: int) -> dict[str, tuple[int, ...]]:
-    return {f"{prefix}.weight": (n,), f"{prefix}.bias": (n,), f"{prefix}.running_mean": (n,),
-            f"{prefix}.running_var": (n,), f"{prefix}.num_batches_tracked": ()}  # fmt: skip
+    return {
+        f"{prefix}.weight": (n,),
+        f"{prefix}.bias": (n,),
+        f"{prefix}.running_mean": (n,),
+        f"{prefix}.running_var": (n,),
+        f"{prefix}.num_batches_tracked": (),
+    }
 
 
 def _lin(prefix: str, n_in: int, n_out: int) -> dict[str, tuple[int, ...]]:

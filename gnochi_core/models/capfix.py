@@ -1,4 +1,4 @@
-"""CapFix (paper §4.3) at inference (numpy only).
+"""CapFix (paper 4.3) at inference (numpy only).
 
 ``CapFix(theta_c_6d, theta_r_6d, r_r_6d, t_r) -> theta_r_fixed_6d``: an MLP on
 (θ_C, θ̂_R, r̂_R, t̂_R) (285 values) predicts Δθ (23 x 6); it is added to θ̂_R in 6D and the
@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .arch import capfix_mlps
-from .config import N_REL_JOINTS
-from .npnn import MLP, gram_schmidt_6d, pair_input
-from .weights_io import Weights
+from gnochi_core.models.arch import capfix_mlps
+from gnochi_core.models.config import N_REL_JOINTS
+from gnochi_core.models.npnn import MLP, gram_schmidt_6d, pair_input
+from gnochi_core.models.weights_io import Weights
 
 __all__ = ["CapFix"]
 
@@ -27,7 +27,7 @@ class CapFix:
         self.config = weights.config
         self.meta = weights.meta
         self.dtype = np.dtype(dtype)
-        (prefix, dims, final), = capfix_mlps(self.config)
+        ((prefix, dims, final),) = capfix_mlps(self.config)
         self._net = MLP(weights.arrays, prefix, dims, final, self.config.leaky_slope, dtype)
         self.D_T = np.asarray(weights.arrays["D_T"], dtype=np.float64)
         self.D_T.flags.writeable = False

@@ -3,13 +3,13 @@
 nanoGPT-style: a weights file or a checkpoint carries the config that built it, so it explains
 itself, and loading rebuilds the exact architecture from it (never from strings naming classes).
 
-Model configs (architecture; paper §4):
+Model configs (architecture; paper 4):
 
 - `PriorConfig`: the VPoser-v2-shaped pose prior over the 21 body joints (512 hidden, latent 32).
-- `CVAEConfig`: the cVAE of §4.2. Encoder input {θ_C, θ_R, t_R, r_R} = 138+138+3+6 = 285,
+- `CVAEConfig`: the cVAE of 4.2. Encoder input {θ_C, θ_R, t_R, r_R} = 138+138+3+6 = 285,
   latent 128; decoder input θ_C ⊕ z = 138+128 = 266; shared trunk D_S ending in a
   `shared_out`-wide representation (128 in the paper), heads D_θ (138), D_r (6), D_t (3).
-- `CapFixConfig`: the CapFix MLP of §4.3, (θ_C, θ̂_R, r̂_R, t̂_R) = 285 -> Δθ (138).
+- `CapFixConfig`: the CapFix MLP of 4.3, (θ_C, θ̂_R, r̂_R, t̂_R) = 285 -> Δθ (138).
 
 Training configs carry the paper's loss weights and optimiser settings plus a time budget.
 `preset(stage, name)` gives the `tiny` (tests, <= 1 min a stage) and `default` presets.
@@ -146,8 +146,14 @@ class CapFixTrainConfig:
 
 
 _TINY_PRIOR = PriorConfig(hidden=64)
-_TINY_CVAE = CVAEConfig(enc_hidden=(64,), dec_shared_hidden=(64,), shared_out=32,
-                        theta_hidden=(32,), rot_hidden=(16,), transl_hidden=(16,))
+_TINY_CVAE = CVAEConfig(
+    enc_hidden=(64,),
+    dec_shared_hidden=(64,),
+    shared_out=32,
+    theta_hidden=(32,),
+    rot_hidden=(16,),
+    transl_hidden=(16,),
+)
 _TINY_CAPFIX = CapFixConfig(hidden=(64,))
 
 
@@ -162,14 +168,47 @@ def preset(stage: str, name: str = "default", **overrides):
         raise ValueError(f"unknown preset {name!r}; choose 'tiny' or 'default'")
     tiny = name == "tiny"
     if stage == "prior":
-        base = PriorTrainConfig(model=_TINY_PRIOR, max_steps=300, max_minutes=0.75, threads=1,
-                                log_every_s=2.0, checkpoint_every_s=10.0) if tiny else PriorTrainConfig()
+        base = (
+            PriorTrainConfig(
+                model=_TINY_PRIOR,
+                max_steps=300,
+                max_minutes=0.75,
+                threads=1,
+                log_every_s=2.0,
+                checkpoint_every_s=10.0,
+            )
+            if tiny
+            else PriorTrainConfig()
+        )
     elif stage == "cvae":
-        base = CVAETrainConfig(model=_TINY_CVAE, lr=1e-3, max_steps=300, max_minutes=0.75, threads=1,
-                               log_every_s=2.0, checkpoint_every_s=10.0, val_pairs=50) if tiny else CVAETrainConfig()
+        base = (
+            CVAETrainConfig(
+                model=_TINY_CVAE,
+                lr=1e-3,
+                max_steps=300,
+                max_minutes=0.75,
+                threads=1,
+                log_every_s=2.0,
+                checkpoint_every_s=10.0,
+                val_pairs=50,
+            )
+            if tiny
+            else CVAETrainConfig()
+        )
     elif stage == "capfix":
-        base = CapFixTrainConfig(model=_TINY_CAPFIX, lr=1e-3, max_steps=200, max_minutes=0.75, threads=1,
-                                 log_every_s=2.0, checkpoint_every_s=10.0) if tiny else CapFixTrainConfig()
+        base = (
+            CapFixTrainConfig(
+                model=_TINY_CAPFIX,
+                lr=1e-3,
+                max_steps=200,
+                max_minutes=0.75,
+                threads=1,
+                log_every_s=2.0,
+                checkpoint_every_s=10.0,
+            )
+            if tiny
+            else CapFixTrainConfig()
+        )
     else:
         raise ValueError(f"unknown training stage {stage!r}; choose prior, cvae or capfix")
     if "variant" in overrides and stage == "cvae":
@@ -197,12 +236,16 @@ def config_from_dict(cls, d: dict, where: str = "config"):
     Missing fields take their defaults (a file written by an older minor version still loads).
     """
     if not isinstance(d, dict):
-        raise ValueError(f"{where}: expected a JSON object for {cls.__name__}, got {type(d).__name__}")
+        raise ValueError(
+            f"{where}: expected a JSON object for {cls.__name__}, got {type(d).__name__}"
+        )
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(d) - set(fields))
     if unknown:
-        raise ValueError(f"{where}: unknown {cls.__name__} fields {unknown}; "
-                         f"expected a subset of {sorted(fields)}")
+        raise ValueError(
+            f"{where}: unknown {cls.__name__} fields {unknown}; "
+            f"expected a subset of {sorted(fields)}"
+        )
     kwargs = {}
     for name, value in d.items():
         default = getattr(cls(), name)

@@ -1,6 +1,6 @@
-"""The cVAE of paper §4.2 at inference (numpy only).
+"""The cVAE of paper 4.2 at inference (numpy only).
 
-Shapes (C-relative pair coordinates, `gnochi_core.data.relative`; 6D = the first two columns
+Shapes (C-relative pair coordinates, `gnochi_core.body.relative`; 6D = the first two columns
 of a rotation matrix, flattened C-order ``[r00, r01, r10, r11, r20, r21]``):
 
 - theta_c_6d, theta_r_6d: (..., 23, 6) joints 1..23 of C and R
@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .arch import cvae_mlps
-from .config import N_REL_JOINTS, THETA_DIM
-from .npnn import MLP, as_float, gram_schmidt_6d, pair_input
-from .weights_io import Weights
+from gnochi_core.models.arch import cvae_mlps
+from gnochi_core.models.config import N_REL_JOINTS, THETA_DIM
+from gnochi_core.models.npnn import MLP, as_float, gram_schmidt_6d, pair_input
+from gnochi_core.models.weights_io import Weights
 
 __all__ = ["Decoder", "Encoder", "load_cvae"]
 
@@ -27,7 +27,9 @@ __all__ = ["Decoder", "Encoder", "load_cvae"]
 def _mlps(weights: Weights, names: tuple[str, ...], dtype) -> dict[str, MLP]:
     cfg = weights.config
     specs = {p: (d, f) for p, d, f in cvae_mlps(cfg)}
-    return {n: MLP(weights.arrays, n, specs[n][0], specs[n][1], cfg.leaky_slope, dtype) for n in names}
+    return {
+        n: MLP(weights.arrays, n, specs[n][0], specs[n][1], cfg.leaky_slope, dtype) for n in names
+    }
 
 
 class Decoder:
@@ -41,7 +43,11 @@ class Decoder:
         self.latent = self.config.latent
         m = _mlps(weights, ("dec_shared", "dec_theta", "dec_rot", "dec_transl"), dtype)
         self._shared, self._theta, self._rot, self._transl = (
-            m["dec_shared"], m["dec_theta"], m["dec_rot"], m["dec_transl"])
+            m["dec_shared"],
+            m["dec_theta"],
+            m["dec_rot"],
+            m["dec_transl"],
+        )
         self._W0 = self._shared.layers[0].W  # (266, H): split into the θ_C and z parts
         self._Wc = np.ascontiguousarray(self._W0[:THETA_DIM])
         self._Wz = np.ascontiguousarray(self._W0[THETA_DIM:])
@@ -62,7 +68,9 @@ class Decoder:
         # First layer without materialising the concatenation: θ_C W_c + z W_z + b.
         c2 = c.reshape(-1, THETA_DIM)
         z2 = z.reshape(-1, self.latent)
-        h = (c2 @ self._Wc).reshape(c.shape[:-1] + (-1,)) + (z2 @ self._Wz).reshape(z.shape[:-1] + (-1,))
+        h = (c2 @ self._Wc).reshape(c.shape[:-1] + (-1,)) + (z2 @ self._Wz).reshape(
+            z.shape[:-1] + (-1,)
+        )
         h = h.reshape(-1, h.shape[-1])
         h += self._shared.layers[0].b
         np.maximum(h, self._shared.slope * h, out=h)
@@ -73,8 +81,11 @@ class Decoder:
         theta = gram_schmidt_6d(self._theta(h).reshape(-1, N_REL_JOINTS, 6))
         rot = gram_schmidt_6d(self._rot(h))
         transl = self._transl(h)
-        return (theta.reshape(lead + (N_REL_JOINTS, 6)), rot.reshape(lead + (6,)),
-                transl.reshape(lead + (3,)))
+        return (
+            theta.reshape(lead + (N_REL_JOINTS, 6)),
+            rot.reshape(lead + (6,)),
+            transl.reshape(lead + (3,)),
+        )
 
 
 class Encoder:
@@ -95,7 +106,7 @@ class Encoder:
 
 
 def load_cvae(path, dtype=np.float32) -> tuple[Encoder, Decoder]:
-    from .weights_io import load_weights
+    from gnochi_core.models.weights_io import load_weights
 
     w = load_weights(path, "cvae")
     return Encoder(w, dtype), Decoder(w, dtype)

@@ -1,7 +1,7 @@
 """The paper's Table 1 (§5): reconstruction, collision, plausibility and diversity per variant.
 
 Rows are the variants found in a weights folder (`loader.VARIANT_FILES`): a, b, c (cVAE
-alone) and d (cVAE b + CapFix). Columns (the eval JSON keys of DESIGN.md):
+alone) and d (cVAE b + CapFix). Columns (the eval JSON keys of docs/contracts.md):
 
 - ``l_rec_e3``: L_rec x 10³, mean squared vertex error (m², mean over vertices and
   coordinates) of R's posed mesh in C-relative coordinates, decoded from the encoder posterior
@@ -26,7 +26,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import matrix_to_axis_angle
 
@@ -42,8 +41,16 @@ VARIANT_LABELS = {
     "c": ("cVAE (L_rec, L_KL, L_col)", "Yes"),
     "d": ("cVAE (L_rec, L_KL) + CapFix", "Yes"),
 }
-METRIC_KEYS = ("l_rec_e3", "e_r_e3", "e_t_e3", "inter_cm3", "iou_e3", "prior_energy",
-               "contact_rate", "diversity_m")  # fmt: skip
+METRIC_KEYS = (
+    "l_rec_e3",
+    "e_r_e3",
+    "e_t_e3",
+    "inter_cm3",
+    "iou_e3",
+    "prior_energy",
+    "contact_rate",
+    "diversity_m",
+)
 
 
 @dataclass(frozen=True)
@@ -59,12 +66,9 @@ class EvalConfig:
 # ----------------------------------------------------------------------------- exact checks
 def exact_check_fn():
     """check(body, pose_a, pose_b) -> {"inter_cm3", "iou", "contact", ...}: the exact
-    `collision.metrics.check_pair`, or the same composition from `collision.volume`
-    (`collision.resolver_check.check_pair`) while metrics is not available."""
-    try:
-        from gnochi_core.collision.metrics import check_pair
-    except ImportError:
-        from gnochi_core.collision.resolver_check import check_pair
+    `collision.metrics.check.check_pair`."""
+    from gnochi_core.collision.metrics.check import check_pair
+
     return check_pair
 
 
@@ -79,14 +83,18 @@ def _worker_init(body_spec) -> None:
 
 
 def _worker_run(chunk) -> list[dict]:
-    from gnochi_core.data.posefile import Pose
+    from gnochi_core.pose import Pose
 
     body, check = _WORKER["body"], _WORKER["check"]
     return [_keep(check(body, Pose(ac, tc), Pose(ar, tr))) for ac, tc, ar, tr in chunk]
 
 
 def _keep(r: dict) -> dict:
-    return {"inter_cm3": float(r["inter_cm3"]), "iou": float(r["iou"]), "contact": bool(r["contact"])}
+    return {
+        "inter_cm3": float(r["inter_cm3"]),
+        "iou": float(r["iou"]),
+        "contact": bool(r["contact"]),
+    }
 
 
 class PairChecker:
@@ -103,8 +111,12 @@ class PairChecker:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
 
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                             initializer=_worker_init, initargs=(body_spec,))
+            self._pool = ProcessPoolExecutor(
+                self.workers,
+                mp_context=mp.get_context("spawn"),
+                initializer=_worker_init,
+                initargs=(body_spec,),
+            )
         else:
             _worker_init(body_spec)
             if check is not None:
@@ -114,7 +126,7 @@ class PairChecker:
         if self._pool is None:
             return _worker_run(pairs)
         size = max(1, len(pairs) // (4 * self.workers))
-        chunks = [pairs[i:i + size] for i in range(0, len(pairs), size)]
+        chunks = [pairs[i : i + size] for i in range(0, len(pairs), size)]
         return [r for part in self._pool.map(_worker_run, chunks) for r in part]
 
     def close(self) -> None:
@@ -160,7 +172,12 @@ def id_inputs(test_ds, p0, latent: int, cfg: EvalConfig):
     generator, which `evaluate` goes on to draw the OOD latents from)."""
     rng = np.random.default_rng(cfg.seed)
     sel = select_id(test_ds, cfg.id_poses, cfg.seed)
-    return sel, pair_features(test_ds, p0).take(sel), rng.standard_normal((len(sel), cfg.samples, latent)), rng
+    return (
+        sel,
+        pair_features(test_ds, p0).take(sel),
+        rng.standard_normal((len(sel), cfg.samples, latent)),
+        rng,
+    )
 
 
 def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple[np.ndarray, str]:
@@ -170,11 +187,11 @@ def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple
     a folder of pose files (*.json, *.npz), or a data set folder (its people). Poses are taken
     in order; when there are fewer than n, repeats get per-joint noise N(0, noise²).
     """
-    from gnochi_core.data.posefile import read_pose
+    from gnochi_core.io.posefile import read_pose
 
     rng = np.random.default_rng(seed + 7919)
     if spec is None or str(spec) == "examples":
-        from gnochi_core.data.examples import example_names, example_path
+        from gnochi_core.io.examples import example_names, example_path
 
         poses = np.stack([read_pose(example_path(k)).axis_angle for k in example_names()])
         desc = "shipped example poses, perturbed"
@@ -187,7 +204,7 @@ def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple
     else:
         p = Path(spec)
         if p.is_dir() and (p / "manifest.json").is_file():
-            from gnochi_core.data.dataset_io import load_dataset
+            from gnochi_core.io.dataset_folder import load_dataset
 
             ds = load_dataset(p)
             poses = np.concatenate([ds["a_axis_angle"], ds["b_axis_angle"]])
@@ -202,7 +219,9 @@ def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple
             poses = read_pose(p).axis_angle[None]
             desc = f"pose file {p}"
         else:
-            raise FileNotFoundError(f"--ood {spec}: not a pose file, a folder, 'examples' or 'prior'")
+            raise FileNotFoundError(
+                f"--ood {spec}: not a pose file, a folder, 'examples' or 'prior'"
+            )
     k = len(poses)
     out = np.asarray(poses, np.float64)[np.arange(n) % k].copy()
     rep = np.arange(n) >= k
@@ -229,13 +248,22 @@ def reconstruction_metrics(models, test_ds, body: Body, cfg: EvalConfig) -> dict
         rec.append(((v_hat - v_gt) ** 2).mean((-2, -1)))
         er.append(((np.asarray(rot, np.float64) - f.r_r[sl]) ** 2).mean(-1))
         et.append(((np.asarray(tr, np.float64) - f.t_r[sl]) ** 2).mean(-1))
-    return {"l_rec_e3": 1e3 * float(np.concatenate(rec).mean()),
-            "e_r_e3": 1e3 * float(np.concatenate(er).mean()),
-            "e_t_e3": 1e3 * float(np.concatenate(et).mean())}
+    return {
+        "l_rec_e3": 1e3 * float(np.concatenate(rec).mean()),
+        "e_r_e3": 1e3 * float(np.concatenate(er).mean()),
+        "e_t_e3": 1e3 * float(np.concatenate(et).mean()),
+    }
 
 
-def generation_metrics(models, theta_c_6d: np.ndarray, latents: np.ndarray, body: Body,
-                       energy_prior, checker: PairChecker, label: str = "") -> dict:
+def generation_metrics(
+    models,
+    theta_c_6d: np.ndarray,
+    latents: np.ndarray,
+    body: Body,
+    energy_prior,
+    checker: PairChecker,
+    label: str = "",
+) -> dict:
     """theta_c_6d (P, 23, 6), latents (P, N, latent): collision, plausibility and diversity."""
     p0 = body.rest_joints()[0]
     pairs, energy, div = [], [], []
@@ -249,20 +277,33 @@ def generation_metrics(models, theta_c_6d: np.ndarray, latents: np.ndarray, body
         vr = body.forward(aa_r, t_r).vertices  # (N, V, 3)
         n = len(vr)
         if n > 1:
-            d = [np.linalg.norm(vr[a] - vr[b], axis=-1).mean() for a in range(n) for b in range(a + 1, n)]
+            d = [
+                np.linalg.norm(vr[a] - vr[b], axis=-1).mean()
+                for a in range(n)
+                for b in range(a + 1, n)
+            ]
             div.append(float(np.mean(d)))
     t0 = time.perf_counter()
     checks = checker.map(pairs)
     log.info("eval %s: %d exact checks in %.1f s", label, len(pairs), time.perf_counter() - t0)
-    return {"inter_cm3": float(np.mean([r["inter_cm3"] for r in checks])),
-            "iou_e3": 1e3 * float(np.mean([r["iou"] for r in checks])),
-            "prior_energy": float(np.mean(np.concatenate(energy))) if energy else None,
-            "contact_rate": float(np.mean([r["contact"] for r in checks])),
-            "diversity_m": float(np.mean(div)) if div else None}
+    return {
+        "inter_cm3": float(np.mean([r["inter_cm3"] for r in checks])),
+        "iou_e3": 1e3 * float(np.mean([r["iou"] for r in checks])),
+        "prior_energy": float(np.mean(np.concatenate(energy))) if energy else None,
+        "contact_rate": float(np.mean([r["contact"] for r in checks])),
+        "diversity_m": float(np.mean(div)) if div else None,
+    }
 
 
-def evaluate(variants: dict, test_ds, ood_aa: np.ndarray | None, body: Body, energy_prior,
-             cfg: EvalConfig = EvalConfig(), checker: PairChecker | None = None) -> dict:
+def evaluate(
+    variants: dict,
+    test_ds,
+    ood_aa: np.ndarray | None,
+    body: Body,
+    energy_prior,
+    cfg: EvalConfig = EvalConfig(),
+    checker: PairChecker | None = None,
+) -> dict:
     """Table 1 for `variants` ({name: loader.Models}). Returns the eval JSON layout.
 
     `checker` defaults to exact checks in this process on the data set's body."""
@@ -284,16 +325,21 @@ def evaluate(variants: dict, test_ds, ood_aa: np.ndarray | None, body: Body, ene
         m = variants[name]
         t0 = time.perf_counter()
         row = reconstruction_metrics(m, test_ds, body, cfg)
-        row.update(generation_metrics(m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id"))
+        row.update(
+            generation_metrics(m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id")
+        )
         out["id"][name] = {k: row[k] for k in METRIC_KEYS}
         if ood_aa is not None:
             row = generation_metrics(m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood")
             out["ood"][name] = {k: row.get(k) for k in METRIC_KEYS}
         log.info("eval %s: %.1f s", name, time.perf_counter() - t0)
     out["config"] = asdict(cfg)
-    out["counts"] = {"id_poses": int(len(sel)), "id_samples": int(len(sel) * cfg.samples),
-                     "ood_poses": 0 if ood_aa is None else int(len(ood_aa)),
-                     "ood_samples": 0 if ood_aa is None else int(len(ood_aa) * cfg.samples)}
+    out["counts"] = {
+        "id_poses": int(len(sel)),
+        "id_samples": int(len(sel) * cfg.samples),
+        "ood_poses": 0 if ood_aa is None else int(len(ood_aa)),
+        "ood_samples": 0 if ood_aa is None else int(len(ood_aa) * cfg.samples),
+    }
     return out
 
 
@@ -303,11 +349,17 @@ def _matrix(aa):
     return axis_angle_to_matrix(np.asarray(aa, np.float64))
 
 
-
 # ----------------------------------------------------------------------------- tables
-_COLS = [("l_rec_e3", "L_rec×10³"), ("e_r_e3", "E_r×10³"), ("e_t_e3", "E_t×10³"),
-         ("inter_cm3", "Inter (cm³)"), ("iou_e3", "IoU×10³"), ("prior_energy", "Prior energy"),
-         ("contact_rate", "Contact"), ("diversity_m", "Diversity (m)")]  # fmt: skip
+_COLS = [
+    ("l_rec_e3", "L_rec×10³"),
+    ("e_r_e3", "E_r×10³"),
+    ("e_t_e3", "E_t×10³"),
+    ("inter_cm3", "Inter (cm³)"),
+    ("iou_e3", "IoU×10³"),
+    ("prior_energy", "Prior energy"),
+    ("contact_rate", "Contact"),
+    ("diversity_m", "Diversity (m)"),
+]
 _OOD_COLS = [c for c in _COLS if c[0] not in ("l_rec_e3", "e_r_e3", "e_t_e3")]
 
 
@@ -333,19 +385,28 @@ def table_rows(result: dict, split: str) -> list[list[str]]:
 def table_markdown(result: dict) -> str:
     """Table 1 as Markdown: one table for ID, one for OOD (when present)."""
     parts = []
-    for split, title, cols in (("id", "In-distribution (ID)", _COLS), ("ood", "Out-of-distribution (OOD)", _OOD_COLS)):
+    for split, title, cols in (
+        ("id", "In-distribution (ID)", _COLS),
+        ("ood", "Out-of-distribution (OOD)", _OOD_COLS),
+    ):
         rows = table_rows(result, split)
         if not rows:
             continue
         head = ["Method", "Data aug."] + [c for _, c in cols]
-        lines = [f"**{title}**", "", "| " + " | ".join(head) + " |",
-                 "|" + "|".join(["---"] * 2 + ["---:"] * len(cols)) + "|"]
+        lines = [
+            f"**{title}**",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "|".join(["---"] * 2 + ["---:"] * len(cols)) + "|",
+        ]
         lines += ["| " + " | ".join(r) + " |" for r in rows]
         parts.append("\n".join(lines))
     c = result.get("counts", {})
     if c:
-        parts.append(f"ID: {c.get('id_poses')} conditioning poses × {result['config']['samples']} samples; "
-                     f"OOD: {c.get('ood_poses')} poses × {result['config']['samples']} samples.")
+        parts.append(
+            f"ID: {c.get('id_poses')} conditioning poses × {result['config']['samples']} samples; "
+            f"OOD: {c.get('ood_poses')} poses × {result['config']['samples']} samples."
+        )
     return "\n\n".join(parts) + "\n"
 
 
@@ -356,7 +417,10 @@ def _fixed(row: list[str], widths: list[int]) -> str:
 def table_text(result: dict) -> str:
     """Table 1 as fixed-width text for the terminal."""
     parts = []
-    for split, title, cols in (("id", "In-distribution (ID)", _COLS), ("ood", "Out-of-distribution (OOD)", _OOD_COLS)):
+    for split, title, cols in (
+        ("id", "In-distribution (ID)", _COLS),
+        ("ood", "Out-of-distribution (OOD)", _OOD_COLS),
+    ):
         rows = table_rows(result, split)
         if not rows:
             continue

@@ -22,26 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .capfix import CapFix
-from .cvae import Decoder, Encoder
-from .prior import PosePrior
-from .weights_io import load_weights
+from gnochi_core.models.capfix import CapFix
+from gnochi_core.models.cvae import Decoder, Encoder
+from gnochi_core.models.prior import PosePrior
+from gnochi_core.models.weights_io import default_weights_dir, load_weights
 
-__all__ = ["Models", "load_models", "default_weights_dir", "VARIANT_FILES", "variant_file"]
+__all__ = ["Models", "load_models", "VARIANT_FILES", "variant_file"]
 
 log = logging.getLogger(__name__)
 
 #: cVAE weights file of each variant (d = b's cVAE + CapFix).
 VARIANT_FILES = {"a": "cvae_a.npz", "b": "cvae.npz", "c": "cvae_c.npz", "d": "cvae.npz"}
-WEIGHTS_ENV = "GNOCHI_WEIGHTS"
-
-
-def default_weights_dir() -> Path:
-    """``$GNOCHI_WEIGHTS`` when set, else the shipped ``gnochi_core/assets/weights``."""
-    env = os.environ.get(WEIGHTS_ENV, "").strip()
-    if env:
-        return Path(env).expanduser()
-    return Path(__file__).resolve().parents[1] / "assets" / "weights"
 
 
 def variant_file(variant: str) -> str:
@@ -88,8 +79,9 @@ class Models:
         return theta, rot, transl
 
 
-def load_models(path_or_dir: str | os.PathLike | None = None, dtype=np.float32,
-                variant: str = "d") -> Models:
+def load_models(
+    path_or_dir: str | os.PathLike | None = None, dtype=np.float32, variant: str = "d"
+) -> Models:
     """Load the numpy inference models from a weights folder (default: `default_weights_dir`).
 
     variant: 'd' (cvae.npz + capfix.npz; the shipped default), 'b' (cvae.npz, no CapFix),
@@ -104,16 +96,21 @@ def load_models(path_or_dir: str | os.PathLike | None = None, dtype=np.float32,
     else:
         folder, cvae_path = p, p / variant_file(variant)
     if not folder.is_dir():
-        raise FileNotFoundError(f"weights folder not found: {folder}; train with `gnochi train "
-                                "prior|cvae|capfix --data D --out W`, or reinstall gnochi")
+        raise FileNotFoundError(
+            f"weights folder not found: {folder}; train with `gnochi train "
+            "prior|cvae|capfix --data D --out W`, or reinstall gnochi"
+        )
     if not cvae_path.is_file():
-        raise FileNotFoundError(f"no cVAE weights for variant {variant}: {cvae_path} is missing; "
-                                f"train it with `gnochi train cvae --variant {'b' if variant == 'd' else variant} "
-                                f"--data D --out {folder}`")
+        raise FileNotFoundError(
+            f"no cVAE weights for variant {variant}: {cvae_path} is missing; "
+            f"train it with `gnochi train cvae --variant {'b' if variant == 'd' else variant} "
+            f"--data D --out {folder}`"
+        )
     files = [cvae_path, folder / "prior.npz", folder / "capfix.npz"]
     stamps = tuple(f.stat().st_mtime_ns if f.is_file() else 0 for f in files)
-    return _load_cached(str(cvae_path.resolve()), str(folder.resolve()), stamps,
-                        np.dtype(dtype).str, variant)
+    return _load_cached(
+        str(cvae_path.resolve()), str(folder.resolve()), stamps, np.dtype(dtype).str, variant
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -133,13 +130,29 @@ def _load_cached(cvae_path: str, folder: str, stamps: tuple, dtype: str, variant
         fw = load_weights(folder_p / "capfix.npz", "capfix")
         trained_on = fw.meta.get("cvae_digest")
         if trained_on and trained_on != cw.digest():
-            log.warning("%s was trained on another cVAE (digest %s, this one is %s); retrain it "
-                        "with `gnochi train capfix`", folder_p / "capfix.npz", trained_on, cw.digest())
+            log.warning(
+                "%s was trained on another cVAE (digest %s, this one is %s); retrain it "
+                "with `gnochi train capfix`",
+                folder_p / "capfix.npz",
+                trained_on,
+                cw.digest(),
+            )
         capfix = CapFix(fw, dt)
         configs["capfix"], meta["capfix"] = fw.config, fw.meta
     elif variant == "d":
-        log.warning("%s has no capfix.npz: reactions will not be collision-fixed (variant b); "
-                    "train it with `gnochi train capfix --out %s`", folder_p, folder_p)
-    return Models(decoder=Decoder(cw, dt), encoder=Encoder(cw, dt), capfix=capfix, prior=prior,
-                  variant=variant if variant != "d" or capfix is not None else "b",
-                  configs=configs, meta=meta, path=folder)
+        log.warning(
+            "%s has no capfix.npz: reactions will not be collision-fixed (variant b); "
+            "train it with `gnochi train capfix --out %s`",
+            folder_p,
+            folder_p,
+        )
+    return Models(
+        decoder=Decoder(cw, dt),
+        encoder=Encoder(cw, dt),
+        capfix=capfix,
+        prior=prior,
+        variant=variant if variant != "d" or capfix is not None else "b",
+        configs=configs,
+        meta=meta,
+        path=folder,
+    )

@@ -2,7 +2,7 @@
 
 `PairPoser` poses both people of a C-relative pair from network outputs: C's root is the
 identity at the origin, R's root rotation is r_R and its pelvis sits at t_R
-(`gnochi_core.data.relative`). `PairPoser.rec_error` is the mean squared error over R's
+(`gnochi_core.body.relative`). `PairPoser.rec_error` is the mean squared error over R's
 vertices and their three coordinates (m², the metric); the training loss scales it by
 `reduction_scale`: the cVAE keeps the mean (docs/results.md shows why), CapFix's L_joints
 and L_Δ are sums (squared L2 norms).
@@ -25,8 +25,7 @@ from torch import nn
 
 from gnochi_core.body import kinematics_torch as KT
 from gnochi_core.body.data import BodyData
-
-from .nets_torch import rot6d_to_matrix
+from gnochi_core.models.nets_torch import rot6d_to_matrix
 
 
 def kl_divergence(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
@@ -122,16 +121,24 @@ class PairPoser(nn.Module):
     dtype=torch.float32): buffers are built from the float64 body in `dtype`.
     """
 
-    def __init__(self, data: BodyData, rec_method: str = "auto", rec_vertices: int = 0, seed: int = 0,
-                 dtype: torch.dtype = torch.float32):
+    def __init__(
+        self,
+        data: BodyData,
+        rec_method: str = "auto",
+        rec_vertices: int = 0,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float32,
+    ):
         super().__init__()
         if rec_method == "auto":
             rec_method = "moments" if data.posedirs is None else "dense"
         if rec_method not in ("moments", "dense"):
             raise ValueError(f"rec_method must be 'auto', 'moments' or 'dense', got {rec_method!r}")
         if rec_method == "moments" and data.posedirs is not None:
-            raise ValueError("rec_method 'moments' is exact only without pose correctives; "
-                             "this body has posedirs: use 'dense'")
+            raise ValueError(
+                "rec_method 'moments' is exact only without pose correctives; "
+                "this body has posedirs: use 'dense'"
+            )
         self.rec_method = rec_method
         self.parents = tuple(int(p) for p in data.parents)
         f32 = dict(dtype=dtype)
@@ -200,7 +207,9 @@ class PairPoser(nn.Module):
         return torch.einsum("bjkl,jml->bjmk", R, self.cap_ends) + t[..., None, :]
 
     def capsule_distance(self, G_c: torch.Tensor, G_r: torch.Tensor) -> torch.Tensor:
-        return capsule_distance(self.capsules(G_c), self.cap_radii, self.capsules(G_r), self.cap_radii)
+        return capsule_distance(
+            self.capsules(G_c), self.cap_radii, self.capsules(G_r), self.cap_radii
+        )
 
     # ------------------------------------------------------------------ L_rec
     def vertices(self, A: torch.Tensor, rot: torch.Tensor | None = None) -> torch.Tensor:

@@ -11,9 +11,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .arch import capfix_mlps, cvae_mlps, expected_shapes
-from .config import N_REL_JOINTS, THETA_DIM, CapFixConfig, CVAEConfig, PriorConfig
-from .weights_io import Weights
+from gnochi_core.models.arch import capfix_mlps, cvae_mlps, expected_shapes
+from gnochi_core.models.config import N_REL_JOINTS, THETA_DIM, CapFixConfig, CVAEConfig, PriorConfig
+from gnochi_core.models.weights_io import Weights
 
 IDENTITY_6D = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0)
 
@@ -72,14 +72,24 @@ class VPoserPrior(nn.Module):
         n, h, z = cfg.num_joints * 3, cfg.hidden, cfg.latent
         s, eps = cfg.leaky_slope, cfg.bn_eps
         self.encoder_net = nn.Sequential(
-            nn.Flatten(), nn.BatchNorm1d(n, eps=eps), nn.Linear(n, h), nn.LeakyReLU(s),
-            nn.BatchNorm1d(h, eps=eps), nn.Dropout(cfg.dropout), nn.Linear(h, h), nn.Linear(h, h),
+            nn.Flatten(),
+            nn.BatchNorm1d(n, eps=eps),
+            nn.Linear(n, h),
+            nn.LeakyReLU(s),
+            nn.BatchNorm1d(h, eps=eps),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(h, h),
+            nn.Linear(h, h),
             _NormalHead(h, z),
-        )  # fmt: skip
+        )
         self.decoder_net = nn.Sequential(
-            nn.Linear(z, h), nn.LeakyReLU(s), nn.Dropout(cfg.dropout), nn.Linear(h, h),
-            nn.LeakyReLU(s), nn.Linear(h, cfg.num_joints * 6),
-        )  # fmt: skip
+            nn.Linear(z, h),
+            nn.LeakyReLU(s),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(h, h),
+            nn.LeakyReLU(s),
+            nn.Linear(h, cfg.num_joints * 6),
+        )
 
     def encode(self, aa: torch.Tensor):
         mu, h = self.encoder_net(aa)
@@ -96,7 +106,7 @@ class VPoserPrior(nn.Module):
 
 # ----------------------------------------------------------------------------- cVAE
 class CVAENet(nn.Module):
-    """Paper §4.2. encode(θ_C, θ_R, r_R, t_R) -> (μ, log σ²); decode(θ_C, z) -> (θ̂_R, r̂_R, t̂_R).
+    """Paper 4.2. encode(θ_C, θ_R, r_R, t_R) -> (μ, log σ²); decode(θ_C, z) -> (θ̂_R, r̂_R, t̂_R).
 
     θ: (B, 23, 6); r: (B, 6); t: (B, 3); z: (B, latent). 6D outputs are normalized.
     """
@@ -123,13 +133,13 @@ class CVAENet(nn.Module):
 
 # ----------------------------------------------------------------------------- CapFix
 class CapFixNet(nn.Module):
-    """Paper §4.3. delta(θ_C, θ̂_R, r̂_R, t̂_R) -> Δθ (B, 23, 6); forward adds it and
+    """Paper 4.3. delta(θ_C, θ̂_R, r̂_R, t̂_R) -> Δθ (B, 23, 6); forward adds it and
     Gram-Schmidt-normalizes. The buffer D_T (24, 24) travels with the weights."""
 
     def __init__(self, cfg: CapFixConfig):
         super().__init__()
         self.config = cfg
-        (prefix, dims, final), = capfix_mlps(cfg)
+        ((prefix, dims, final),) = capfix_mlps(cfg)
         self.net = mlp(dims, final, cfg.leaky_slope)
         self.register_buffer("D_T", torch.zeros(24, 24))
         with torch.no_grad():  # Δθ = 0 at the start: CapFix begins as the identity
@@ -175,16 +185,28 @@ def from_weights(w: Weights, dtype: torch.dtype = torch.float32) -> nn.Module:
 
 
 def save_module(path, module: nn.Module, meta: dict | None = None):
-    from .weights_io import save_weights
+    from gnochi_core.models.weights_io import save_weights
 
     return save_weights(path, KIND_OF[type(module)], module.config, to_arrays(module), meta)
 
 
 def load_module(path, kind: str, dtype: torch.dtype = torch.float32) -> nn.Module:
-    from .weights_io import load_weights
+    from gnochi_core.models.weights_io import load_weights
 
     return from_weights(load_weights(path, kind), dtype)
 
 
-__all__ = ["VPoserPrior", "CVAENet", "CapFixNet", "gram_schmidt_6d", "rot6d_to_matrix", "mlp",
-           "build", "to_arrays", "from_weights", "save_module", "load_module", "THETA_DIM"]
+__all__ = [
+    "VPoserPrior",
+    "CVAENet",
+    "CapFixNet",
+    "gram_schmidt_6d",
+    "rot6d_to_matrix",
+    "mlp",
+    "build",
+    "to_arrays",
+    "from_weights",
+    "save_module",
+    "load_module",
+    "THETA_DIM",
+]

@@ -16,7 +16,7 @@ def as_float(name: str, x, trailing: tuple[int, ...], dtype) -> np.ndarray:
     """`x` as a `dtype` array with the given trailing shape, or a ValueError naming it."""
     a = np.asarray(x, dtype=dtype)
     n = len(trailing)
-    if a.ndim < n or a.shape[a.ndim - n:] != trailing:
+    if a.ndim < n or a.shape[a.ndim - n :] != trailing:
         want = "(..., " + ", ".join(map(str, trailing)) + ")"
         raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
     return a
@@ -57,10 +57,19 @@ class MLP:
     layer i is ``f"{prefix}.{2*i}.weight"`` / ``.bias`` (see `arch`).
     """
 
-    def __init__(self, arrays: dict, prefix: str, dims: tuple[int, ...], final_activation: bool,
-                 slope: float, dtype=np.float32):
-        self.layers = [Dense(arrays[f"{prefix}.{2 * i}.weight"], arrays[f"{prefix}.{2 * i}.bias"], dtype)
-                       for i in range(len(dims) - 1)]
+    def __init__(
+        self,
+        arrays: dict,
+        prefix: str,
+        dims: tuple[int, ...],
+        final_activation: bool,
+        slope: float,
+        dtype=np.float32,
+    ):
+        self.layers = [
+            Dense(arrays[f"{prefix}.{2 * i}.weight"], arrays[f"{prefix}.{2 * i}.bias"], dtype)
+            for i in range(len(dims) - 1)
+        ]
         self.final_activation = final_activation
         self.slope = float(slope)
         self.dtype = np.dtype(dtype)
@@ -105,10 +114,12 @@ def rot6d_to_matrix(x: np.ndarray) -> np.ndarray:
     return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
 
 
-def pair_input(theta_c_6d, theta_r_6d, r_r_6d, t_r, dtype, *, rot_first: bool) -> tuple[np.ndarray, tuple]:
+def pair_input(
+    theta_c_6d, theta_r_6d, r_r_6d, t_r, dtype, *, rot_first: bool
+) -> tuple[np.ndarray, tuple]:
     """Validate and concatenate (θ_C, θ_R, and R's rotation / translation) into one (..., 285)
-    network input, broadcasting batch shapes. rot_first: r_R before t_R (CapFix's order, §4.3)
-    or after it (the cVAE encoder's order, §4.2). Returns (x, leading batch shape)."""
+    network input, broadcasting batch shapes. rot_first: r_R before t_R (CapFix's order, 4.3)
+    or after it (the cVAE encoder's order, 4.2). Returns (x, leading batch shape)."""
     n, d = 23, 23 * 6
     c = as_float("theta_c_6d", theta_c_6d, (n, 6), dtype)
     r = as_float("theta_r_6d", theta_r_6d, (n, 6), dtype)
@@ -116,9 +127,12 @@ def pair_input(theta_c_6d, theta_r_6d, r_r_6d, t_r, dtype, *, rot_first: bool) -
     t = as_float("t_r", t_r, (3,), dtype)
     lead = np.broadcast_shapes(c.shape[:-2], r.shape[:-2], rr.shape[:-1], t.shape[:-1])
     tail = [np.broadcast_to(rr, lead + (6,)), np.broadcast_to(t, lead + (3,))]
-    x = np.concatenate([
-        np.broadcast_to(c.reshape(c.shape[:-2] + (d,)), lead + (d,)),
-        np.broadcast_to(r.reshape(r.shape[:-2] + (d,)), lead + (d,)),
-        *(tail if rot_first else tail[::-1]),
-    ], axis=-1)
+    x = np.concatenate(
+        [
+            np.broadcast_to(c.reshape(c.shape[:-2] + (d,)), lead + (d,)),
+            np.broadcast_to(r.reshape(r.shape[:-2] + (d,)), lead + (d,)),
+            *(tail if rot_first else tail[::-1]),
+        ],
+        axis=-1,
+    )
     return x, lead

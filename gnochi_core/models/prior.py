@@ -10,7 +10,7 @@ z (..., latent). The encoder's scale is softplus(logvar-head) as in VPoser v2, s
 
     energy = 1/2 Σ (exp(logvar) + μ² - 1 - logvar)
 
-`project_pose` (= decode(encode_mean(x))) is the augmentation projection of paper §3.1.
+`project_pose` (= decode(encode_mean(x))) is the augmentation projection of paper 3.1.
 """
 
 from __future__ import annotations
@@ -21,10 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-
-from .npnn import Dense, as_float, gram_schmidt_6d, leaky_relu_, rot6d_to_matrix
-from .weights_io import Weights, load_weights
+from gnochi_core.body.rotations import matrix_to_axis_angle
+from gnochi_core.models.npnn import Dense, as_float, gram_schmidt_6d, leaky_relu_, rot6d_to_matrix
+from gnochi_core.models.weights_io import Weights, default_weights_dir, load_weights
 
 __all__ = ["PosePrior", "load_prior", "project_pose", "prior_energy", "VPOSER_ENV"]
 
@@ -68,9 +67,15 @@ class PosePrior:
         W7, b7 = a["encoder_net.7.weight"], a["encoder_net.7.bias"]
         Wh = np.concatenate([a["encoder_net.8.mu.weight"], a["encoder_net.8.logvar.weight"]], 0)
         bh = np.concatenate([a["encoder_net.8.mu.bias"], a["encoder_net.8.logvar.bias"]], 0)
-        self._enc = [Dense(W1, b1, dtype), Dense(W7 @ W6, W7 @ b6 + b7, dtype), Dense(Wh, bh, dtype)]
-        self._dec = [Dense(a[f"decoder_net.{i}.weight"], a[f"decoder_net.{i}.bias"], dtype)
-                     for i in (0, 3, 5)]
+        self._enc = [
+            Dense(W1, b1, dtype),
+            Dense(W7 @ W6, W7 @ b6 + b7, dtype),
+            Dense(Wh, bh, dtype),
+        ]
+        self._dec = [
+            Dense(a[f"decoder_net.{i}.weight"], a[f"decoder_net.{i}.bias"], dtype)
+            for i in (0, 3, 5)
+        ]
 
     # ------------------------------------------------------------------ encoder
     def encode(self, axis_angle) -> tuple[np.ndarray, np.ndarray]:
@@ -80,7 +85,7 @@ class PosePrior:
         h = x.reshape(-1, self.num_joints * 3)
         h = leaky_relu_(self._enc[0](h), self.slope)
         h = self._enc[2](self._enc[1](h))
-        mu, hv = h[:, : self.latent], h[:, self.latent:]
+        mu, hv = h[:, : self.latent], h[:, self.latent :]
         logvar = 2.0 * _log_softplus(hv)
         return mu.reshape(lead + (self.latent,)), logvar.reshape(lead + (self.latent,))
 
@@ -119,8 +124,6 @@ class PosePrior:
 
 # ----------------------------------------------------------------------------- loading
 def default_prior_path() -> Path:
-    from .loader import default_weights_dir
-
     return default_weights_dir() / "prior.npz"
 
 
@@ -139,12 +142,16 @@ def load_prior(spec: str | os.PathLike | None = None, dtype=np.float32) -> PoseP
     if str(spec) == "vposer":
         spec = os.environ.get(VPOSER_ENV, "").strip()
         if not spec:
-            raise FileNotFoundError(f"the official VPoser needs ${VPOSER_ENV} (a VPoser v2 .ckpt), "
-                                    "which is not set; see assets_readme.md")
+            raise FileNotFoundError(
+                f"the official VPoser needs ${VPOSER_ENV} (a VPoser v2 .ckpt), "
+                "which is not set; see assets_readme.md"
+            )
     path = default_prior_path() if str(spec) == "open" else Path(spec).expanduser()
     if not path.is_file():
-        raise FileNotFoundError(f"pose prior not found: {path}; train one with "
-                                "`gnochi train prior --data D --out W` or set $" + VPOSER_ENV)
+        raise FileNotFoundError(
+            f"pose prior not found: {path}; train one with "
+            "`gnochi train prior --data D --out W` or set $" + VPOSER_ENV
+        )
     st = path.stat()
     return _load_prior_cached(str(path.resolve()), st.st_mtime_ns, np.dtype(dtype).str)
 
@@ -156,7 +163,7 @@ def _load_prior_cached(path: str, mtime_ns: int, dtype: str) -> PosePrior:
     if p.suffix.lower() == ".npz":
         w = load_weights(p, "prior")
     else:
-        from .vposer import load_vposer_checkpoint
+        from gnochi_core.models.vposer import load_vposer_checkpoint
 
         w = load_vposer_checkpoint(p)
     return PosePrior(w, dtype=np.dtype(dtype))
@@ -187,9 +194,3 @@ def prior_energy(axis_angle, prior: PosePrior | None = None) -> np.ndarray:
     if x.ndim >= 2 and x.shape[-2:] == (24, 3):
         x = x[..., 1:22, :]
     return prior.energy(x).astype(np.float64)
-
-
-def axis_angle_to_6d(axis_angle) -> np.ndarray:
-    """(..., J, 3) -> (..., J, 6) flattened C-order 6D."""
-    m = axis_angle_to_matrix(np.asarray(axis_angle, dtype=np.float64))
-    return m[..., :, :2].reshape(m.shape[:-2] + (6,))

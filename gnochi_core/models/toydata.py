@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.data.dataset_io import shard_name, write_manifest, write_shard
-from gnochi_core.data.examples import example_path
-from gnochi_core.data.posefile import read_pose
+from gnochi_core.io.dataset_folder import shard_name, write_manifest, write_shard
+from gnochi_core.io.examples import example_path
+from gnochi_core.io.posefile import read_pose
 
 
 def _noisy(base: np.ndarray, rng, n: int, scale: float) -> np.ndarray:
@@ -24,8 +24,9 @@ def _noisy(base: np.ndarray, rng, n: int, scale: float) -> np.ndarray:
     return aa
 
 
-def make_toy_dataset(folder: str | Path, groups: int = 10, variants: int = 9, seed: int = 0,
-                     noise: float = 0.12) -> Path:
+def make_toy_dataset(
+    folder: str | Path, groups: int = 10, variants: int = 9, seed: int = 0, noise: float = 0.12
+) -> Path:
     """Write a `gnochi-dataset/1` folder with groups * (1 + variants) pairs; returns the folder."""
     folder = Path(folder)
     rng = np.random.default_rng(seed)
@@ -37,22 +38,58 @@ def make_toy_dataset(folder: str | Path, groups: int = 10, variants: int = 9, se
     # one base pose per group, then the variants as noise around it
     a_base = _noisy(base, rng, groups, noise)
     b_base = _noisy(base, rng, groups, noise)
-    a_aa = np.where((var == 0)[:, None, None], a_base[gid], _noisy(np.zeros((24, 3)), rng, n, noise / 2) + a_base[gid])
-    b_aa = np.where((var == 0)[:, None, None], b_base[gid], _noisy(np.zeros((24, 3)), rng, n, noise / 2) + b_base[gid])
+    a_aa = np.where(
+        (var == 0)[:, None, None],
+        a_base[gid],
+        _noisy(np.zeros((24, 3)), rng, n, noise / 2) + a_base[gid],
+    )
+    b_aa = np.where(
+        (var == 0)[:, None, None],
+        b_base[gid],
+        _noisy(np.zeros((24, 3)), rng, n, noise / 2) + b_base[gid],
+    )
     a_aa[:, 0] = rng.normal(scale=0.05, size=(n, 3))
     b_aa[:, 0] = np.array([0.0, np.pi, 0.0]) + rng.normal(scale=0.05, size=(n, 3))
     b_aa[:, 0, 1] += rng.normal(scale=0.3, size=n)
     a_t = rng.normal(scale=0.02, size=(n, 3))
     a_t[:, 1] = 0.0
-    b_t = np.stack([rng.normal(scale=0.1, size=n), np.zeros(n), 0.6 + rng.normal(scale=0.05, size=n)], 1)
-    arrays = {"a_axis_angle": a_aa, "a_transl": a_t, "b_axis_angle": b_aa, "b_transl": b_t,
-              "group": gid, "variant": var, "inter_cm3": np.zeros(n), "min_distance_m": np.full(n, 0.05)}
+    b_t = np.stack(
+        [rng.normal(scale=0.1, size=n), np.zeros(n), 0.6 + rng.normal(scale=0.05, size=n)], 1
+    )
+    arrays = {
+        "a_axis_angle": a_aa,
+        "a_transl": a_t,
+        "b_axis_angle": b_aa,
+        "b_transl": b_t,
+        "group": gid,
+        "variant": var,
+        "inter_cm3": np.zeros(n),
+        "min_distance_m": np.full(n, 0.05),
+    }
     half = n // 2
-    shards = [write_shard(folder / shard_name(i), {k: v[s] for k, v in arrays.items()})
-              for i, s in enumerate((slice(0, half), slice(half, n)))]
+    shards = [
+        write_shard(folder / shard_name(i), {k: v[s] for k, v in arrays.items()})
+        for i, s in enumerate((slice(0, half), slice(half, n)))
+    ]
     n_test = max(1, groups // 5)
-    names = {f"toy/{g:03d}": {"split": "test" if g >= groups - n_test else "train", "source": "toy",
-                              "archetype": "facing"} for g in range(groups)}
-    write_manifest(folder, {"groups": names, "shards": shards, "body": "open", "preset": "toy",
-                            "seeds": [seed], "code_version": "toy", "counts": {"pairs": n}})
+    names = {
+        f"toy/{g:03d}": {
+            "split": "test" if g >= groups - n_test else "train",
+            "source": "toy",
+            "archetype": "facing",
+        }
+        for g in range(groups)
+    }
+    write_manifest(
+        folder,
+        {
+            "groups": names,
+            "shards": shards,
+            "body": "open",
+            "preset": "toy",
+            "seeds": [seed],
+            "code_version": "toy",
+            "counts": {"pairs": n},
+        },
+    )
     return folder

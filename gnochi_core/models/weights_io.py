@@ -16,15 +16,18 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.util import atomic_write_npz
+from gnochi_core.models.arch import KINDS, config_class, expected_shapes
+from gnochi_core.models.config import config_from_json, config_to_json
+from gnochi_core.util.files import atomic_write_npz
 
-from .arch import KINDS, config_class, expected_shapes
-from .config import config_from_json, config_to_json
+#: Overrides the shipped weights folder.
+WEIGHTS_ENV = "GNOCHI_WEIGHTS"
 
 WEIGHTS_FORMAT = "gnochi-weights/1"
 _RESERVED = ("__format__", "__kind__", "__config__", "__meta__")
@@ -70,24 +73,33 @@ def check_arrays(kind: str, cfg, arrays: dict, where: str) -> None:
     if missing:
         problems.append(f"missing arrays {missing[:6]}{' ...' if len(missing) > 6 else ''}")
     if unexpected:
-        problems.append(f"unexpected arrays {unexpected[:6]}{' ...' if len(unexpected) > 6 else ''}")
+        problems.append(
+            f"unexpected arrays {unexpected[:6]}{' ...' if len(unexpected) > 6 else ''}"
+        )
     if wrong:
         problems.append(f"mismatched shapes {wrong[:6]}{' ...' if len(wrong) > 6 else ''}")
     if problems:
-        raise ValueError(f"{where}: {kind} weights do not match their config: "
-                         + "; ".join(problems) + f". The file is damaged or stale: {_FIX}")
+        raise ValueError(
+            f"{where}: {kind} weights do not match their config: "
+            + "; ".join(problems)
+            + f". The file is damaged or stale: {_FIX}"
+        )
     for k, a in arrays.items():
         a = np.asarray(a)
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ValueError(f"{where}: {kind} array {k!r} contains NaN or inf; {_FIX}")
 
 
-def save_weights(path: str | Path, kind: str, config, arrays: dict, meta: dict | None = None) -> Path:
+def save_weights(
+    path: str | Path, kind: str, config, arrays: dict, meta: dict | None = None
+) -> Path:
     """Validate and write a weights file atomically; floats are stored as float32."""
     if kind not in KINDS:
         raise ValueError(f"unknown weights kind {kind!r}; expected one of {KINDS}")
     if not isinstance(config, config_class(kind)):
-        raise ValueError(f"{kind} weights need a {config_class(kind).__name__}, got {type(config).__name__}")
+        raise ValueError(
+            f"{kind} weights need a {config_class(kind).__name__}, got {type(config).__name__}"
+        )
     clean = {}
     for k, v in arrays.items():
         if k in _RESERVED:
@@ -116,8 +128,10 @@ def load_weights(path: str | Path, kind: str | None = None) -> Weights:
     """Read and validate a weights file; `kind` (if given) must match the file's kind."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"weights file not found: {path}; train one with `gnochi train` "
-                                "or omit --weights to use the shipped weights")
+        raise FileNotFoundError(
+            f"weights file not found: {path}; train one with `gnochi train` "
+            "or omit --weights to use the shipped weights"
+        )
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:
@@ -143,3 +157,11 @@ def load_weights(path: str | Path, kind: str | None = None) -> Weights:
         arrays = {k: np.asarray(z[k]) for k in files if k not in _RESERVED}
     check_arrays(file_kind, cfg, arrays, str(path))
     return Weights(kind=file_kind, config=cfg, arrays=arrays, meta=meta, path=str(path))
+
+
+def default_weights_dir() -> Path:
+    """``$GNOCHI_WEIGHTS`` when set, else the shipped ``gnochi_core/assets/weights``."""
+    env = os.environ.get(WEIGHTS_ENV, "").strip()
+    if env:
+        return Path(env).expanduser()
+    return Path(__file__).resolve().parents[1] / "assets" / "weights"

@@ -17,17 +17,29 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from .camera import DEFAULT_VIEW, VIEWS, Camera, frame_points
-from .glb import write_glb
-from .grid import render_grid
-from .mesh import GREY, Mesh, as_meshes
-from .png import write_png
-from .raster import render_meshes
+from gnochi_core.render.camera import DEFAULT_VIEW, VIEWS, Camera, frame_points
+from gnochi_core.render.glb import write_glb
+from gnochi_core.render.grid import render_grid
+from gnochi_core.render.mesh import GREY, Mesh, as_meshes
+from gnochi_core.render.png import write_png
+from gnochi_core.render.raster import render_meshes
 
 __all__ = [
-    "DEFAULT_VIEW", "GREEN", "GREY", "PURPLE", "VIEWS", "Camera", "Mesh", "as_meshes",
-    "blender_available", "frame_points", "render_grid", "render_meshes", "render_png",
-    "write_glb", "write_png",
+    "DEFAULT_VIEW",
+    "GREEN",
+    "GREY",
+    "PURPLE",
+    "VIEWS",
+    "Camera",
+    "Mesh",
+    "as_meshes",
+    "blender_available",
+    "frame_points",
+    "render_grid",
+    "render_meshes",
+    "render_png",
+    "write_glb",
+    "write_png",
 ]
 
 log = logging.getLogger(__name__)
@@ -47,15 +59,21 @@ def blender_available(refresh: bool = False) -> tuple[bool, str]:
     The probe runs once per process (about 0.5 s, plus bpy's import); `refresh` reruns it."""
     global _probe
     if _probe is None or refresh:
-        from .blender import probe_blender
+        from gnochi_core.render.blender import probe_blender
 
         _probe = probe_blender()
         log.debug("blender probe: %s", _probe[1])
     return _probe
 
 
-def render_png(path: str | Path, meshes, width: int = 512, height: int = 768,
-               view=DEFAULT_VIEW, backend: str = "auto") -> str:
+def render_png(
+    path: str | Path,
+    meshes,
+    width: int = 512,
+    height: int = 768,
+    view=DEFAULT_VIEW,
+    backend: str = "auto",
+) -> str:
     """Render `meshes` to the PNG `path` (written atomically). Returns the backend used.
 
     backend: 'numpy' (software renderer, 2x supersampled), 'blender' (Workbench through bpy;
@@ -68,7 +86,7 @@ def render_png(path: str | Path, meshes, width: int = 512, height: int = 768,
     if backend in ("auto", "blender"):
         ok, why = blender_available() if backend == "auto" else (True, "")
         if ok:
-            from .blender import BlenderRenderError, render_with_blender
+            from gnochi_core.render.blender import BlenderRenderError, render_with_blender
 
             try:
                 render_with_blender(meshes, path, width, height, view)
@@ -79,6 +97,7 @@ def render_png(path: str | Path, meshes, width: int = 512, height: int = 768,
                 why = str(e)
         # bpy simply not installed (the numpy-only runtime) is normal: say so quietly
         (log.info if "needs the `bpy` module" in why else log.warning)(
-            "Blender rendering unavailable (%s); using the numpy renderer", why)
+            "Blender rendering unavailable (%s); using the numpy renderer", why
+        )
     write_png(path, render_meshes(meshes, width, height, view, supersample=2))
     return "numpy"

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import DEFAULT_VIEW, frame_points
-from .mesh import GREY, as_meshes, scene_points, srgb_to_linear
+from gnochi_core.render.camera import DEFAULT_VIEW, frame_points
+from gnochi_core.render.mesh import GREY, as_meshes, scene_points, srgb_to_linear
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,8 @@ def _import_bpy():
     except ImportError as e:
         raise BlenderRenderError(
             "the Blender render backend needs the `bpy` module (pip install bpy==5.0.1, "
-            f"Python 3.11) or Blender's own Python: {e}") from e
+            f"Python 3.11) or Blender's own Python: {e}"
+        ) from e
     return bpy
 
 
@@ -60,8 +61,9 @@ def _new_mesh(bpy, name: str, verts: np.ndarray, faces: np.ndarray, smooth: bool
 
 def _disc(radius: float, y: float, centre_xz, n: int = 96):
     a = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    ring = np.stack([centre_xz[0] + radius * np.sin(a), np.full(n, y),
-                     centre_xz[1] + radius * np.cos(a)], 1)
+    ring = np.stack(
+        [centre_xz[0] + radius * np.sin(a), np.full(n, y), centre_xz[1] + radius * np.cos(a)], 1
+    )
     v = np.concatenate([[[centre_xz[0], y, centre_xz[1]]], ring])
     j = np.arange(n)
     f = np.stack([np.zeros(n, int), 1 + j, 1 + (j + 1) % n], 1)  # counter-clockwise from +Y
@@ -72,8 +74,9 @@ class BlenderRenderError(RuntimeError):
     """bpy is missing, or Blender could not build or render the scene."""
 
 
-def _build_scene(bpy, scene, meshes, cam, engine, floor, outline, smooth, samples, studio_light,
-                 made):
+def _build_scene(
+    bpy, scene, meshes, cam, engine, floor, outline, smooth, samples, studio_light, made
+):
     from mathutils import Matrix  # ships with bpy
 
     def link(name, data):
@@ -119,8 +122,11 @@ def _build_scene(bpy, scene, meshes, cam, engine, floor, outline, smooth, sample
     cam_data.clip_start, cam_data.clip_end = 0.01, 1000.0
     cam_obj = link("gnochi_camera", cam_data)
     mw = np.eye(4)  # Blender cameras look down their local -Z with +Y up
-    mw[:3, 0], mw[:3, 1], mw[:3, 2] = (_to_blender(cam.right), _to_blender(cam.up),
-                                       -_to_blender(cam.forward))
+    mw[:3, 0], mw[:3, 1], mw[:3, 2] = (
+        _to_blender(cam.right),
+        _to_blender(cam.up),
+        -_to_blender(cam.forward),
+    )
     mw[:3, 3] = _to_blender(cam.eye)
     cam_obj.matrix_world = Matrix(mw.tolist())
     scene.camera = cam_obj
@@ -163,10 +169,20 @@ def _build_scene(bpy, scene, meshes, cam, engine, floor, outline, smooth, sample
         scene.eevee.taa_render_samples = int(samples)
 
 
-def render_with_blender(meshes, path: str | Path, width: int = 512, height: int = 768,
-                        view=DEFAULT_VIEW, *, engine: str = "BLENDER_WORKBENCH",
-                        floor: bool = True, outline: bool = True, smooth: bool = True,
-                        samples: int = 16, studio_light: str = "paint.sl") -> Path:
+def render_with_blender(
+    meshes,
+    path: str | Path,
+    width: int = 512,
+    height: int = 768,
+    view=DEFAULT_VIEW,
+    *,
+    engine: str = "BLENDER_WORKBENCH",
+    floor: bool = True,
+    outline: bool = True,
+    smooth: bool = True,
+    samples: int = 16,
+    studio_light: str = "paint.sl",
+) -> Path:
     """Render `meshes` (dicts/objects with vertices, faces, color, name; SMPL frame) to the PNG
     `path` with Blender, framed like `render_meshes(meshes, width, height, view)`.
 
@@ -188,8 +204,9 @@ def render_with_blender(meshes, path: str | Path, width: int = 512, height: int 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
     os.close(fd)
     try:
-        _build_scene(bpy, scene, meshes, cam, engine, floor, outline, smooth, samples,
-                     studio_light, made)
+        _build_scene(
+            bpy, scene, meshes, cam, engine, floor, outline, smooth, samples, studio_light, made
+        )
         scene.render.filepath = tmp
         result = bpy.ops.render.render(write_still=True, scene=scene.name)
         if "FINISHED" not in result or os.path.getsize(tmp) == 0:
@@ -198,27 +215,37 @@ def render_with_blender(meshes, path: str | Path, width: int = 512, height: int 
     except BlenderRenderError:
         raise
     except (RuntimeError, AttributeError, TypeError, KeyError, ValueError) as e:
-        raise BlenderRenderError(f"Blender {engine} render failed: {type(e).__name__}: {e}") \
-            from e
+        raise BlenderRenderError(f"Blender {engine} render failed: {type(e).__name__}: {e}") from e
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
         for coll, block in made:
             coll.remove(block)
         bpy.data.scenes.remove(scene)
-    log.info("blender %s render %dx%d in %.2fs -> %s", engine, width, height,
-             time.perf_counter() - t0, path)
+    log.info(
+        "blender %s render %dx%d in %.2fs -> %s",
+        engine,
+        width,
+        height,
+        time.perf_counter() - t0,
+        path,
+    )
     return path
 
 
 def probe_blender(engine: str = "BLENDER_WORKBENCH") -> tuple[bool, str]:
     """Whether bpy imports and `engine` renders a tiny picture here: (ok, reason)."""
-    tri = {"vertices": np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float),
-           "faces": np.array([[0, 1, 2]]), "color": GREY, "name": "probe"}
+    tri = {
+        "vertices": np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float),
+        "faces": np.array([[0, 1, 2]]),
+        "color": GREY,
+        "name": "probe",
+    }
     with tempfile.TemporaryDirectory(prefix="gnochi_probe_") as d:
         try:
-            render_with_blender([tri], Path(d) / "probe.png", 16, 16, "front", engine=engine,
-                                floor=False)
+            render_with_blender(
+                [tri], Path(d) / "probe.png", 16, 16, "front", engine=engine, floor=False
+            )
         except BlenderRenderError as e:
             return False, str(e)
     return True, f"bpy {engine} works"

@@ -54,8 +54,9 @@ class Camera:
         z = c[..., 2]
         zs = np.where(np.abs(z) < 1e-9, 1e-9, z)
         f = self.focal
-        xy = np.stack([0.5 * self.width + f * c[..., 0] / zs,
-                       0.5 * self.height - f * c[..., 1] / zs], axis=-1)
+        xy = np.stack(
+            [0.5 * self.width + f * c[..., 0] / zs, 0.5 * self.height - f * c[..., 1] / zs], axis=-1
+        )
         return xy, z
 
 
@@ -63,14 +64,16 @@ def view_angles(view) -> tuple[float, float]:
     """A view name or (azimuth_deg, elevation_deg) as a pair of floats."""
     if isinstance(view, str):
         if view not in VIEWS:
-            raise ValueError(f"unknown view {view!r}: use one of {sorted(VIEWS)} "
-                             "or (azimuth_deg, elevation_deg)")
+            raise ValueError(
+                f"unknown view {view!r}: use one of {sorted(VIEWS)} or (azimuth_deg, elevation_deg)"
+            )
         return VIEWS[view]
     try:
         az, el = (float(x) for x in view)
     except (TypeError, ValueError):
-        raise ValueError(f"view must be a name or (azimuth_deg, elevation_deg), got {view!r}") \
-            from None
+        raise ValueError(
+            f"view must be a name or (azimuth_deg, elevation_deg), got {view!r}"
+        ) from None
     if not -89.0 <= el <= 89.0:
         raise ValueError(f"view elevation must lie in [-89, 89] degrees, got {el}")
     return az, el
@@ -82,8 +85,14 @@ def view_direction(view) -> np.ndarray:
     return np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
 
 
-def frame_points(points: np.ndarray, width: int, height: int, view=DEFAULT_VIEW,
-                 fov_y_deg: float = FOV_Y_DEG, margin: float = MARGIN) -> Camera:
+def frame_points(
+    points: np.ndarray,
+    width: int,
+    height: int,
+    view=DEFAULT_VIEW,
+    fov_y_deg: float = FOV_Y_DEG,
+    margin: float = MARGIN,
+) -> Camera:
     """The camera looking along `view` that fits all `points` (N, 3) in the frame with `margin`
     free on each side, centred on their projection."""
     if width < 1 or height < 1:
@@ -103,8 +112,9 @@ def frame_points(points: np.ndarray, width: int, height: int, view=DEFAULT_VIEW,
     def fit(target):
         d = p - target
         x, y, along = d @ right, d @ up, d @ back
-        dist = max(float(np.max(along + np.abs(x) / tan_x)),
-                   float(np.max(along + np.abs(y) / tan_y)), 1e-3)
+        dist = max(
+            float(np.max(along + np.abs(x) / tan_x)), float(np.max(along + np.abs(y) / tan_y)), 1e-3
+        )
         depth = dist - along
         u, v = x / depth / tan_x, y / depth / tan_y  # -1..1 when inside the framed area
         return dist, 0.5 * (u.min() + u.max()), 0.5 * (v.min() + v.max()), float(np.median(depth))
@@ -115,5 +125,12 @@ def frame_points(points: np.ndarray, width: int, height: int, view=DEFAULT_VIEW,
             break
         target = target + right * du * tan_x * mid + up * dv * tan_y * mid
     dist = fit(target)[0]
-    return Camera(target + back * dist, right, up, forward, float(np.radians(fov_y_deg)),
-                  int(width), int(height))
+    return Camera(
+        target + back * dist,
+        right,
+        up,
+        forward,
+        float(np.radians(fov_y_deg)),
+        int(width),
+        int(height),
+    )

@@ -96,8 +96,16 @@ def text_mask(text: str, scale: int = 2, spacing: int = 1) -> np.ndarray:
     return np.repeat(np.repeat(mask, scale, axis=0), scale, axis=1)
 
 
-def draw_text(image: np.ndarray, text: str, x: int, y: int, color=(30, 30, 30),
-              scale: int = 2, background=None, pad: int = 2) -> np.ndarray:
+def draw_text(
+    image: np.ndarray,
+    text: str,
+    x: int,
+    y: int,
+    color=(30, 30, 30),
+    scale: int = 2,
+    background=None,
+    pad: int = 2,
+) -> np.ndarray:
     """Draw `text` into the (H, W, 3) uint8 `image` in place with its top-left at (x, y), clipped
     to the image; `background` (RGB) fills a padded box behind it. Returns the image."""
     mask = text_mask(text, scale)
@@ -110,6 +118,6 @@ def draw_text(image: np.ndarray, text: str, x: int, y: int, color=(30, 30, 30),
     y0, x0 = max(y, 0), max(x, 0)
     y1, x1 = min(y + mask.shape[0], h), min(x + mask.shape[1], w)
     if y1 > y0 and x1 > x0:
-        sub = mask[y0 - y:y1 - y, x0 - x:x1 - x]
+        sub = mask[y0 - y : y1 - y, x0 - x : x1 - x]
         image[y0:y1, x0:x1][sub] = color
     return image

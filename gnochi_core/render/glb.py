@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..util import atomic_write_bytes
-from .mesh import as_meshes, srgb_to_linear, vertex_normals
+from gnochi_core.render.mesh import as_meshes, srgb_to_linear, vertex_normals
+from gnochi_core.util.files import atomic_write_bytes
 
 GLB_MAGIC = 0x46546C67  # b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -38,10 +38,13 @@ def glb_bytes(meshes, generator: str = "gnochi_core.render.glb") -> bytes:
         offset = len(blob)
         raw = array.tobytes()
         blob.extend(_pad(raw, b"\x00"))
-        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(raw),
-                      "target": target})
-        acc = {"bufferView": len(views) - 1, "componentType": component,
-               "count": int(array.shape[0] if kind != "SCALAR" else array.size), "type": kind}
+        views.append({"buffer": 0, "byteOffset": offset, "byteLength": len(raw), "target": target})
+        acc = {
+            "bufferView": len(views) - 1,
+            "componentType": component,
+            "count": int(array.shape[0] if kind != "SCALAR" else array.size),
+            "type": kind,
+        }
         if minmax:
             acc["min"] = [float(x) for x in array.min(0)]
             acc["max"] = [float(x) for x in array.max(0)]
@@ -60,16 +63,29 @@ def glb_bytes(meshes, generator: str = "gnochi_core.render.glb") -> bytes:
         rgb = [float(x) for x in srgb_to_linear(m.color[:3])]
         material = {
             "name": m.name,
-            "pbrMetallicRoughness": {"baseColorFactor": rgb + [float(m.color[3])],
-                                     "metallicFactor": 0.0, "roughnessFactor": 0.7},
+            "pbrMetallicRoughness": {
+                "baseColorFactor": rgb + [float(m.color[3])],
+                "metallicFactor": 0.0,
+                "roughnessFactor": 0.7,
+            },
             "doubleSided": True,
         }
         if m.color[3] < 1.0:
             material["alphaMode"] = "BLEND"
         materials.append(material)
-        gl_meshes.append({"name": m.name, "primitives": [{
-            "attributes": {"POSITION": a_pos, "NORMAL": a_nrm},
-            "indices": a_idx, "material": i, "mode": 4}]})
+        gl_meshes.append(
+            {
+                "name": m.name,
+                "primitives": [
+                    {
+                        "attributes": {"POSITION": a_pos, "NORMAL": a_nrm},
+                        "indices": a_idx,
+                        "material": i,
+                        "mode": 4,
+                    }
+                ],
+            }
+        )
         nodes.append({"name": m.name, "mesh": i})
 
     doc = {
@@ -86,11 +102,15 @@ def glb_bytes(meshes, generator: str = "gnochi_core.render.glb") -> bytes:
     js = _pad(json.dumps(doc, separators=(",", ":")).encode("utf-8"), b" ")
     binary = bytes(blob)
     total = 12 + 8 + len(js) + 8 + len(binary)
-    return b"".join([
-        struct.pack("<III", GLB_MAGIC, 2, total),
-        struct.pack("<II", len(js), CHUNK_JSON), js,
-        struct.pack("<II", len(binary), CHUNK_BIN), binary,
-    ])
+    return b"".join(
+        [
+            struct.pack("<III", GLB_MAGIC, 2, total),
+            struct.pack("<II", len(js), CHUNK_JSON),
+            js,
+            struct.pack("<II", len(binary), CHUNK_BIN),
+            binary,
+        ]
+    )
 
 
 def write_glb(path: str | Path, meshes) -> Path:

@@ -4,18 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import DEFAULT_VIEW, frame_points
-from .font import draw_text
-from .mesh import as_meshes, scene_points
-from .raster import render_meshes
+from gnochi_core.render.camera import DEFAULT_VIEW, frame_points
+from gnochi_core.render.font import draw_text
+from gnochi_core.render.mesh import as_meshes, scene_points
+from gnochi_core.render.raster import render_meshes
 
 LINE = (205, 205, 210)
 INK = (40, 40, 48)
 
 
-def render_grid(scenes, ncols: int = 4, cell: tuple[int, int] = (256, 384), labels=None,
-                view=DEFAULT_VIEW, *, shared_camera: bool = False, supersample: int = 1,
-                label_scale: int = 2, **render_kw) -> np.ndarray:
+def render_grid(
+    scenes,
+    ncols: int = 4,
+    cell: tuple[int, int] = (256, 384),
+    labels=None,
+    view=DEFAULT_VIEW,
+    *,
+    shared_camera: bool = False,
+    supersample: int = 1,
+    label_scale: int = 2,
+    **render_kw,
+) -> np.ndarray:
     """Render each scene (a list of meshes) into one cell of a grid; returns (H, W, 3) uint8.
 
     ncols: cells per row (fewer when there are fewer scenes). cell: (width, height) pixels.
@@ -34,8 +43,9 @@ def render_grid(scenes, ncols: int = 4, cell: tuple[int, int] = (256, 384), labe
     ncols = min(ncols, len(scenes))
     nrows = -(-len(scenes) // ncols)
     line = 2
-    sheet = np.empty((nrows * ch + (nrows - 1) * line, ncols * cw + (ncols - 1) * line, 3),
-                     dtype=np.uint8)
+    sheet = np.empty(
+        (nrows * ch + (nrows - 1) * line, ncols * cw + (ncols - 1) * line, 3), dtype=np.uint8
+    )
     sheet[:] = LINE
     camera = None
     if shared_camera:
@@ -43,14 +53,14 @@ def render_grid(scenes, ncols: int = 4, cell: tuple[int, int] = (256, 384), labe
     for i, meshes in enumerate(scenes):
         r, c = divmod(i, ncols)
         y, x = r * (ch + line), c * (cw + line)
-        img = render_meshes(meshes, cw, ch, view, camera=camera, supersample=supersample,
-                            **render_kw)
+        img = render_meshes(
+            meshes, cw, ch, view, camera=camera, supersample=supersample, **render_kw
+        )
         if labels is not None and labels[i]:
-            draw_text(img, str(labels[i]), 6, 6, INK, scale=label_scale,
-                      background=(255, 255, 255))
-        sheet[y:y + ch, x:x + cw] = img
+            draw_text(img, str(labels[i]), 6, 6, INK, scale=label_scale, background=(255, 255, 255))
+        sheet[y : y + ch, x : x + cw] = img
     for i in range(len(scenes), nrows * ncols):  # empty cells stay white
         r, c = divmod(i, ncols)
         y, x = r * (ch + line), c * (cw + line)
-        sheet[y:y + ch, x:x + cw] = 255
+        sheet[y : y + ch, x : x + cw] = 255
     return sheet

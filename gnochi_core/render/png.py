@@ -8,14 +8,18 @@ from pathlib import Path
 
 import numpy as np
 
-from ..util import atomic_write_bytes
+from gnochi_core.util.files import atomic_write_bytes
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + kind + data + struct.pack(
-        ">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+    return (
+        struct.pack(">I", len(data))
+        + kind
+        + data
+        + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+    )
 
 
 def png_bytes(image: np.ndarray, level: int = 6) -> bytes:
@@ -40,8 +44,14 @@ def png_bytes(image: np.ndarray, level: int = 6) -> bytes:
     diff[:, c:] -= flat[:, :-c]
     rows[:, 1:] = (diff & 0xFF).astype(np.uint8)
     header = struct.pack(">IIBBBBB", w, h, 8, color_type, 0, 0, 0)
-    return b"".join([SIGNATURE, _chunk(b"IHDR", header),
-                     _chunk(b"IDAT", zlib.compress(rows.tobytes(), level)), _chunk(b"IEND", b"")])
+    return b"".join(
+        [
+            SIGNATURE,
+            _chunk(b"IHDR", header),
+            _chunk(b"IDAT", zlib.compress(rows.tobytes(), level)),
+            _chunk(b"IEND", b""),
+        ]
+    )
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:

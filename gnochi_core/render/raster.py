@@ -20,9 +20,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import DEFAULT_VIEW, Camera, frame_points
-from .mesh import Mesh, as_meshes, linear_to_srgb, scene_points, srgb_to_linear, vertex_normals
-from .png import write_png
+from gnochi_core.render.camera import DEFAULT_VIEW, Camera, frame_points
+from gnochi_core.render.mesh import (
+    Mesh,
+    as_meshes,
+    linear_to_srgb,
+    scene_points,
+    srgb_to_linear,
+    vertex_normals,
+)
+from gnochi_core.render.png import write_png
 
 __all__ = ["render_meshes", "write_png"]
 
@@ -41,8 +48,9 @@ def _scene_arrays(meshes: list[Mesh], smooth: bool):
     verts = np.concatenate([m.vertices for m in meshes])
     faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets[:-1], strict=True)])
     mesh_of_face = np.repeat(np.arange(len(meshes)), [len(m.faces) for m in meshes])
-    normals = (np.concatenate([vertex_normals(m.vertices, m.faces) for m in meshes])
-               if smooth else None)
+    normals = (
+        np.concatenate([vertex_normals(m.vertices, m.faces) for m in meshes]) if smooth else None
+    )
     return verts, faces, mesh_of_face, normals
 
 
@@ -103,7 +111,7 @@ def _rasterize(xy: np.ndarray, z: np.ndarray, faces: np.ndarray, width: int, hei
         dj, di = dj.ravel()[None], di.ravel()[None]
         step = max(1, _CHUNK // (bw * bh))
         for a in range(0, len(sel), step):
-            emit(sel[a:a + step], dj, di)
+            emit(sel[a : a + step], dj, di)
     for fid in np.concatenate(big) if big else ():
         xs = np.arange(box[fid, 0])
         rows_per = max(1, _CHUNK // len(xs))
@@ -128,7 +136,7 @@ def _ray_dirs(cam: Camera) -> np.ndarray:
     f = cam.focal
     u = (np.arange(cam.width) + 0.5 - 0.5 * cam.width) / f
     v = (0.5 * cam.height - np.arange(cam.height) - 0.5) / f
-    d = (u[None, :, None] * cam.right + v[:, None, None] * cam.up + cam.forward)
+    d = u[None, :, None] * cam.right + v[:, None, None] * cam.up + cam.forward
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
@@ -175,8 +183,12 @@ def _floor(cam: Camera, verts: np.ndarray, faces: np.ndarray, background: np.nda
     v = np.clip(np.where(hit, (hz + radius) / cell - 0.5, 0.0), 0.0, n - 1.001)
     i0, j0 = u.astype(np.int64), v.astype(np.int64)
     fu, fv = u - i0, v - j0
-    dens = ((1 - fu) * (1 - fv) * grid[i0, j0] + fu * (1 - fv) * grid[i0 + 1, j0]
-            + (1 - fu) * fv * grid[i0, j0 + 1] + fu * fv * grid[i0 + 1, j0 + 1])
+    dens = (
+        (1 - fu) * (1 - fv) * grid[i0, j0]
+        + fu * (1 - fv) * grid[i0 + 1, j0]
+        + (1 - fu) * fv * grid[i0, j0 + 1]
+        + fu * fv * grid[i0 + 1, j0 + 1]
+    )
     shade = np.where(hit, 1.0 - 0.6 * (1.0 - np.exp(-dens / 1.5)), 1.0)
     col = srgb_to_linear(FLOOR) * shade[..., None]
     return col * (1 - fade[..., None]) + background * fade[..., None]
@@ -201,9 +213,19 @@ def _outline(depth: np.ndarray, mesh_id: np.ndarray, width_px: int) -> np.ndarra
     return edge
 
 
-def render_meshes(meshes, width: int = 512, height: int = 768, view=DEFAULT_VIEW, *,
-                  camera: Camera | None = None, background=BACKGROUND, floor: bool = True,
-                  outline: bool = True, smooth: bool = True, supersample: int = 1) -> np.ndarray:
+def render_meshes(
+    meshes,
+    width: int = 512,
+    height: int = 768,
+    view=DEFAULT_VIEW,
+    *,
+    camera: Camera | None = None,
+    background=BACKGROUND,
+    floor: bool = True,
+    outline: bool = True,
+    smooth: bool = True,
+    supersample: int = 1,
+) -> np.ndarray:
     """Render `meshes` (dicts/objects with vertices, faces, color, name) to an (H, W, 3) uint8
     sRGB image.
 
@@ -222,8 +244,9 @@ def render_meshes(meshes, width: int = 512, height: int = 768, view=DEFAULT_VIEW
         camera = frame_points(scene_points(meshes), width, height, view)
     elif (camera.width, camera.height) != (width, height):
         raise ValueError(f"camera is {camera.width}x{camera.height}, image is {width}x{height}")
-    cam = Camera(camera.eye, camera.right, camera.up, camera.forward, camera.fov_y,
-                 width * k, height * k)
+    cam = Camera(
+        camera.eye, camera.right, camera.up, camera.forward, camera.fov_y, width * k, height * k
+    )
     W, H = cam.width, cam.height
     verts, faces, mesh_of_face, normals = _scene_arrays(meshes, smooth)
     xy, z = cam.project(verts)
@@ -241,18 +264,24 @@ def render_meshes(meshes, width: int = 512, height: int = 768, view=DEFAULT_VIEW
     f = faces[fid]
     t = verts[f]
     n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])  # face normals
-    ray = ((pix % W + 0.5 - 0.5 * W) / cam.focal)[:, None] * cam.right \
-        + ((0.5 * H - pix // W - 0.5) / cam.focal)[:, None] * cam.up + cam.forward
+    ray = (
+        ((pix % W + 0.5 - 0.5 * W) / cam.focal)[:, None] * cam.right
+        + ((0.5 * H - pix // W - 0.5) / cam.focal)[:, None] * cam.up
+        + cam.forward
+    )
     facing = np.where(np.sum(n * ray, axis=1) > 0, -1.0, 1.0)[:, None]  # back faces face us too
     if smooth:
-        n = (b0[:, None] * normals[f[:, 0]] + b1[:, None] * normals[f[:, 1]]
-             + (1.0 - b0 - b1)[:, None] * normals[f[:, 2]])
+        n = (
+            b0[:, None] * normals[f[:, 0]]
+            + b1[:, None] * normals[f[:, 1]]
+            + (1.0 - b0 - b1)[:, None] * normals[f[:, 2]]
+        )
     n *= facing / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     key = -0.40 * cam.right + 0.55 * cam.up - 0.73 * cam.forward
     fill = 0.70 * cam.right + 0.05 * cam.up - 0.71 * cam.forward
     key /= np.linalg.norm(key)
     fill /= np.linalg.norm(fill)
-    light = (_AMBIENT + _KEY * np.clip(n @ key, 0, None) + _FILL * np.clip(n @ fill, 0, None))
+    light = _AMBIENT + _KEY * np.clip(n @ key, 0, None) + _FILL * np.clip(n @ fill, 0, None)
     colors = srgb_to_linear(np.array([m.color[:3] for m in meshes]))
     mid = mesh_of_face[fid]
     img[pix] = colors[mid] * np.minimum(light, 1.0)[:, None]

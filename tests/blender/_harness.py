@@ -27,7 +27,7 @@ REPO = HERE.parents[1]
 ADDON_MODULE = "bl_ext.user_default.gnochi_copilot"
 _MARK = "GNOCHI_RESULT "
 
-PRELUDE = r'''
+PRELUDE = r"""
 import json, os, sys
 USER_DIR = os.environ["GNOCHI_TEST_USER_DIR"]
 for _k in ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS"):
@@ -49,20 +49,20 @@ sys.path.insert(0, os.environ["GNOCHI_TEST_HELPERS"])
 import bpy
 ADDON = "bl_ext.user_default.gnochi_copilot"
 RESULT = {}
-'''
+"""
 
-ENABLE = r'''
+ENABLE = r"""
 import addon_utils
 bpy.ops.preferences.addon_enable(module=ADDON)
 if ADDON not in bpy.context.preferences.addons:
     raise SystemExit(f"the extension {ADDON} did not enable")
 import importlib
 bridge = importlib.import_module(ADDON + ".bridge")
-'''
+"""
 
-EPILOGUE = r'''
+EPILOGUE = r"""
 print("GNOCHI_RESULT " + json.dumps(RESULT), flush=True)
-'''
+"""
 
 
 SHIPPED_WEIGHTS = REPO / "gnochi_core" / "assets" / "weights"
@@ -79,31 +79,49 @@ def weights_kind() -> str:
     return "shipped" if (SHIPPED_WEIGHTS / "cvae.npz").is_file() else "random"
 
 
-def run_bpy(body: str, user_dir: Path, tmp_path: Path, *, enable: bool = True,
-            isolated: bool = True, timeout: float = 600, env: dict | None = None) -> dict:
+def run_bpy(
+    body: str,
+    user_dir: Path,
+    tmp_path: Path,
+    *,
+    enable: bool = True,
+    isolated: bool = True,
+    timeout: float = 600,
+    env: dict | None = None,
+) -> dict:
     """Run `body` after the prelude (and the add-on enable step) in a fresh interpreter."""
     script = tmp_path / "bpy_test_body.py"
     code = PRELUDE + (ENABLE if enable else "") + textwrap.dedent(body) + EPILOGUE
     script.write_text(code, encoding="utf-8")
     full_env = dict(os.environ)
-    full_env.update({
-        "GNOCHI_TEST_USER_DIR": str(user_dir),
-        "GNOCHI_TEST_HELPERS": str(HERE),
-        "GNOCHI_TEST_ISOLATED": "1" if isolated else "0",
-        "GNOCHI_TEST_REPO": str(REPO),
-        "PYTHONDONTWRITEBYTECODE": "1",
-    })
+    full_env.update(
+        {
+            "GNOCHI_TEST_USER_DIR": str(user_dir),
+            "GNOCHI_TEST_HELPERS": str(HERE),
+            "GNOCHI_TEST_ISOLATED": "1" if isolated else "0",
+            "GNOCHI_TEST_REPO": str(REPO),
+            "PYTHONDONTWRITEBYTECODE": "1",
+        }
+    )
     full_env.pop("PYTHONPATH", None)
     full_env.update(env or {})
     cwd = tmp_path / "cwd"
     cwd.mkdir(exist_ok=True)
-    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                          timeout=timeout, env=full_env, cwd=cwd)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=full_env,
+        cwd=cwd,
+    )
     if proc.returncode != 0:
-        pytest.fail(f"Blender subprocess exited with {proc.returncode}\n--- stdout ---\n"
-                    f"{proc.stdout[-6000:]}\n--- stderr ---\n{proc.stderr[-6000:]}",
-                    pytrace=False)
+        pytest.fail(
+            f"Blender subprocess exited with {proc.returncode}\n--- stdout ---\n"
+            f"{proc.stdout[-6000:]}\n--- stderr ---\n{proc.stderr[-6000:]}",
+            pytrace=False,
+        )
     for line in reversed(proc.stdout.splitlines()):
         if line.startswith(_MARK):
-            return json.loads(line[len(_MARK):])
+            return json.loads(line[len(_MARK) :])
     pytest.fail(f"no result line in the subprocess output\n{proc.stdout[-4000:]}", pytrace=False)

@@ -18,8 +18,8 @@ from gnochi_core.models.weights_io import save_weights
 # Output biases of the decoder heads (pair coordinates: relative to C's root, facing +Z).
 _BIASES = {
     "dec_theta.2.bias": np.tile([1.0, 0.0, 0.0, 1.0, 0.0, 0.0], 23),  # identity joints (6D)
-    "dec_rot.2.bias": np.array([-1.0, 0.0, 0.0, 1.0, 0.0, 0.0]),       # turned 180 deg about Y
-    "dec_transl.2.bias": np.array([0.0, 0.0, 1.0]),                     # 1 m in front
+    "dec_rot.2.bias": np.array([-1.0, 0.0, 0.0, 1.0, 0.0, 0.0]),  # turned 180 deg about Y
+    "dec_transl.2.bias": np.array([0.0, 0.0, 1.0]),  # 1 m in front
 }
 
 
@@ -50,7 +50,10 @@ def write_random_weights(folder: str | Path, seed: int = 0) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
     meta = {"note": "untrained random init for tests (tests/blender/_random_weights.py)"}
-    for kind, cfg, name in (("prior", PriorConfig(), "prior.npz"), ("cvae", CVAEConfig(), "cvae.npz"),
-                            ("capfix", CapFixConfig(), "capfix.npz")):
+    for kind, cfg, name in (
+        ("prior", PriorConfig(), "prior.npz"),
+        ("cvae", CVAEConfig(), "cvae.npz"),
+        ("capfix", CapFixConfig(), "capfix.npz"),
+    ):
         save_weights(folder / name, kind, cfg, _arrays(kind, cfg, rng), meta)
     return folder

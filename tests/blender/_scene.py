@@ -19,54 +19,133 @@ def reset(empty: bool = True):
     bpy.ops.preferences.addon_enable(module=ADDON)  # factory settings reset the add-ons
     return importlib.import_module(ADDON + ".bridge")
 
+
 # A Mixamo-like T-pose in centimetres, Y up, facing +Z, left = +X (as in a Mixamo FBX before
 # Blender's import turns it Z up): about 1.78 m tall, longer limbs than the open body.
 _MIXAMO_LEFT_AND_MID = {
-    "Hips": (0.0, 99.0, 1.0), "Spine": (0.0, 109.0, 0.0), "Spine1": (0.0, 121.0, -0.5),
-    "Spine2": (0.0, 135.0, -1.0), "Neck": (0.0, 150.0, -1.0), "Head": (0.0, 160.0, 2.0),
+    "Hips": (0.0, 99.0, 1.0),
+    "Spine": (0.0, 109.0, 0.0),
+    "Spine1": (0.0, 121.0, -0.5),
+    "Spine2": (0.0, 135.0, -1.0),
+    "Neck": (0.0, 150.0, -1.0),
+    "Head": (0.0, 160.0, 2.0),
     "HeadTop_End": (0.0, 178.0, 3.0),
-    "LeftShoulder": (6.0, 143.0, -1.0), "LeftArm": (18.0, 143.0, -2.0),
-    "LeftForeArm": (45.0, 143.0, -3.0), "LeftHand": (71.0, 143.0, -2.0),
-    "LeftHandMiddle1": (80.0, 143.0, -2.0), "LeftHandMiddle4": (88.0, 143.0, -2.0),
-    "LeftUpLeg": (9.0, 93.0, 0.0), "LeftLeg": (9.5, 52.0, 0.0), "LeftFoot": (9.5, 9.0, -3.0),
-    "LeftToeBase": (9.5, 1.5, 10.0), "LeftToe_End": (9.5, 1.5, 18.0),
-}  # fmt: skip
+    "LeftShoulder": (6.0, 143.0, -1.0),
+    "LeftArm": (18.0, 143.0, -2.0),
+    "LeftForeArm": (45.0, 143.0, -3.0),
+    "LeftHand": (71.0, 143.0, -2.0),
+    "LeftHandMiddle1": (80.0, 143.0, -2.0),
+    "LeftHandMiddle4": (88.0, 143.0, -2.0),
+    "LeftUpLeg": (9.0, 93.0, 0.0),
+    "LeftLeg": (9.5, 52.0, 0.0),
+    "LeftFoot": (9.5, 9.0, -3.0),
+    "LeftToeBase": (9.5, 1.5, 10.0),
+    "LeftToe_End": (9.5, 1.5, 18.0),
+}
 _MIXAMO_PARENT = {
-    "Hips": None, "Spine": "Hips", "Spine1": "Spine", "Spine2": "Spine1", "Neck": "Spine2",
-    "Head": "Neck", "HeadTop_End": "Head", "Shoulder": "Spine2", "Arm": "Shoulder",
-    "ForeArm": "Arm", "Hand": "ForeArm", "HandMiddle1": "Hand", "HandMiddle4": "HandMiddle1",
-    "UpLeg": "Hips", "Leg": "UpLeg", "Foot": "Leg", "ToeBase": "Foot", "Toe_End": "ToeBase",
-}  # fmt: skip
+    "Hips": None,
+    "Spine": "Hips",
+    "Spine1": "Spine",
+    "Spine2": "Spine1",
+    "Neck": "Spine2",
+    "Head": "Neck",
+    "HeadTop_End": "Head",
+    "Shoulder": "Spine2",
+    "Arm": "Shoulder",
+    "ForeArm": "Arm",
+    "Hand": "ForeArm",
+    "HandMiddle1": "Hand",
+    "HandMiddle4": "HandMiddle1",
+    "UpLeg": "Hips",
+    "Leg": "UpLeg",
+    "Foot": "Leg",
+    "ToeBase": "Foot",
+    "Toe_End": "ToeBase",
+}
 
 #: Other presets' names for the Mixamo bones (None: that rig has no such bone).
 RENAME = {
-    "rigify": {"Hips": "DEF-spine", "Spine": "DEF-spine.001", "Spine1": "DEF-spine.002",
-               "Spine2": "DEF-spine.003", "Neck": "DEF-spine.004", "Head": "DEF-spine.006",
-               "HeadTop_End": None, "{s}Shoulder": "DEF-shoulder.{S}",
-               "{s}Arm": "DEF-upper_arm.{S}", "{s}ForeArm": "DEF-forearm.{S}",
-               "{s}Hand": "DEF-hand.{S}", "{s}HandMiddle1": "DEF-f_middle.01.{S}",
-               "{s}HandMiddle4": None, "{s}UpLeg": "DEF-thigh.{S}", "{s}Leg": "DEF-shin.{S}",
-               "{s}Foot": "DEF-foot.{S}", "{s}ToeBase": "DEF-toe.{S}", "{s}Toe_End": None},
-    "mpfb": {"Hips": "root", "Spine": "spine04", "Spine1": "spine02", "Spine2": "spine01",
-             "Neck": "neck01", "Head": "head", "HeadTop_End": None,
-             "{s}Shoulder": "clavicle.{S}", "{s}Arm": "upperarm01.{S}",
-             "{s}ForeArm": "lowerarm01.{S}", "{s}Hand": "wrist.{S}",
-             "{s}HandMiddle1": "finger3-1.{S}", "{s}HandMiddle4": None,
-             "{s}UpLeg": "upperleg01.{S}", "{s}Leg": "lowerleg01.{S}", "{s}Foot": "foot.{S}",
-             "{s}ToeBase": "toe1-1.{S}", "{s}Toe_End": None},
-    "cmu": {"Hips": "Hips", "Spine": "LowerBack", "Spine1": "Spine", "Spine2": "Spine1",
-            "Neck": "Neck1", "Head": "Head", "HeadTop_End": None,
-            "{s}Shoulder": "{s}Shoulder", "{s}Arm": "{s}Arm", "{s}ForeArm": "{s}ForeArm",
-            "{s}Hand": "{s}Hand", "{s}HandMiddle1": "{s}FingerBase", "{s}HandMiddle4": None,
-            "{s}UpLeg": "{s}UpLeg", "{s}Leg": "{s}Leg", "{s}Foot": "{s}Foot",
-            "{s}ToeBase": "{s}ToeBase", "{s}Toe_End": None},
-    "smplx": {"Hips": "pelvis", "Spine": "spine1", "Spine1": "spine2", "Spine2": "spine3",
-              "Neck": "neck", "Head": "head", "HeadTop_End": None,
-              "{s}Shoulder": "{l}_collar", "{s}Arm": "{l}_shoulder", "{s}ForeArm": "{l}_elbow",
-              "{s}Hand": "{l}_wrist", "{s}HandMiddle1": "{l}_middle1", "{s}HandMiddle4": None,
-              "{s}UpLeg": "{l}_hip", "{s}Leg": "{l}_knee", "{s}Foot": "{l}_ankle",
-              "{s}ToeBase": "{l}_foot", "{s}Toe_End": None},
-}  # fmt: skip
+    "rigify": {
+        "Hips": "DEF-spine",
+        "Spine": "DEF-spine.001",
+        "Spine1": "DEF-spine.002",
+        "Spine2": "DEF-spine.003",
+        "Neck": "DEF-spine.004",
+        "Head": "DEF-spine.006",
+        "HeadTop_End": None,
+        "{s}Shoulder": "DEF-shoulder.{S}",
+        "{s}Arm": "DEF-upper_arm.{S}",
+        "{s}ForeArm": "DEF-forearm.{S}",
+        "{s}Hand": "DEF-hand.{S}",
+        "{s}HandMiddle1": "DEF-f_middle.01.{S}",
+        "{s}HandMiddle4": None,
+        "{s}UpLeg": "DEF-thigh.{S}",
+        "{s}Leg": "DEF-shin.{S}",
+        "{s}Foot": "DEF-foot.{S}",
+        "{s}ToeBase": "DEF-toe.{S}",
+        "{s}Toe_End": None,
+    },
+    "mpfb": {
+        "Hips": "root",
+        "Spine": "spine04",
+        "Spine1": "spine02",
+        "Spine2": "spine01",
+        "Neck": "neck01",
+        "Head": "head",
+        "HeadTop_End": None,
+        "{s}Shoulder": "clavicle.{S}",
+        "{s}Arm": "upperarm01.{S}",
+        "{s}ForeArm": "lowerarm01.{S}",
+        "{s}Hand": "wrist.{S}",
+        "{s}HandMiddle1": "finger3-1.{S}",
+        "{s}HandMiddle4": None,
+        "{s}UpLeg": "upperleg01.{S}",
+        "{s}Leg": "lowerleg01.{S}",
+        "{s}Foot": "foot.{S}",
+        "{s}ToeBase": "toe1-1.{S}",
+        "{s}Toe_End": None,
+    },
+    "cmu": {
+        "Hips": "Hips",
+        "Spine": "LowerBack",
+        "Spine1": "Spine",
+        "Spine2": "Spine1",
+        "Neck": "Neck1",
+        "Head": "Head",
+        "HeadTop_End": None,
+        "{s}Shoulder": "{s}Shoulder",
+        "{s}Arm": "{s}Arm",
+        "{s}ForeArm": "{s}ForeArm",
+        "{s}Hand": "{s}Hand",
+        "{s}HandMiddle1": "{s}FingerBase",
+        "{s}HandMiddle4": None,
+        "{s}UpLeg": "{s}UpLeg",
+        "{s}Leg": "{s}Leg",
+        "{s}Foot": "{s}Foot",
+        "{s}ToeBase": "{s}ToeBase",
+        "{s}Toe_End": None,
+    },
+    "smplx": {
+        "Hips": "pelvis",
+        "Spine": "spine1",
+        "Spine1": "spine2",
+        "Spine2": "spine3",
+        "Neck": "neck",
+        "Head": "head",
+        "HeadTop_End": None,
+        "{s}Shoulder": "{l}_collar",
+        "{s}Arm": "{l}_shoulder",
+        "{s}ForeArm": "{l}_elbow",
+        "{s}Hand": "{l}_wrist",
+        "{s}HandMiddle1": "{l}_middle1",
+        "{s}HandMiddle4": None,
+        "{s}UpLeg": "{l}_hip",
+        "{s}Leg": "{l}_knee",
+        "{s}Foot": "{l}_ankle",
+        "{s}ToeBase": "{l}_foot",
+        "{s}Toe_End": None,
+    },
+}
 SIDES = {"Left": {"S": "L", "l": "left"}, "Right": {"S": "R", "l": "right"}}
 
 
@@ -75,7 +154,7 @@ def mixamo_layout() -> tuple[dict, dict]:
     heads, parents = {}, {}
     for name, p in _MIXAMO_LEFT_AND_MID.items():
         if name.startswith("Left"):
-            base = name[len("Left"):]
+            base = name[len("Left") :]
             for side, sx in (("Left", 1.0), ("Right", -1.0)):
                 heads[side + base] = (sx * p[0], p[1], p[2])
                 par = _MIXAMO_PARENT[base]
@@ -92,13 +171,21 @@ def _renamed(preset: str | None, name: str) -> str | None:
     table = RENAME[preset]
     for side, tok in SIDES.items():
         if name.startswith(side):
-            new = table.get("{s}" + name[len(side):])
+            new = table.get("{s}" + name[len(side) :])
             return None if new is None else new.format(s=side, **tok)
     return table.get(name)
 
 
-def build_rig(name: str, preset: str | None = "mixamo", *, prefix: str = "mixamorig:",
-              fbx_style: bool = True, location=(0.0, 0.0, 0.0), drop=(), roll_seed: int = 0):
+def build_rig(
+    name: str,
+    preset: str | None = "mixamo",
+    *,
+    prefix: str = "mixamorig:",
+    fbx_style: bool = True,
+    location=(0.0, 0.0, 0.0),
+    drop=(),
+    roll_seed: int = 0,
+):
     """An armature with the Mixamo-like layout, bone names of `preset`, built from scratch.
 
     fbx_style: as Blender imports a Mixamo FBX (bones in cm, Y up inside the armature; the
@@ -189,19 +276,28 @@ def pose_rig(obj, names_angles: dict, key_frames=()):
 
 def snapshot(obj) -> dict:
     """Everything about an armature that GNOCHI must not change, as exact Python values."""
-    out = {"matrix_world": [list(r) for r in obj.matrix_world],
-           "bones": {b.name: [list(r) for r in b.matrix_local] for b in obj.data.bones},
-           "pose": {}, "keys": {}}
+    out = {
+        "matrix_world": [list(r) for r in obj.matrix_world],
+        "bones": {b.name: [list(r) for r in b.matrix_local] for b in obj.data.bones},
+        "pose": {},
+        "keys": {},
+    }
     for pb in obj.pose.bones:
-        out["pose"][pb.name] = (tuple(pb.location), tuple(pb.rotation_quaternion),
-                                tuple(pb.rotation_euler), tuple(pb.rotation_axis_angle),
-                                tuple(pb.scale), pb.rotation_mode)
+        out["pose"][pb.name] = (
+            tuple(pb.location),
+            tuple(pb.rotation_quaternion),
+            tuple(pb.rotation_euler),
+            tuple(pb.rotation_axis_angle),
+            tuple(pb.scale),
+            pb.rotation_mode,
+        )
     ad = obj.animation_data
     if ad and ad.action:
         for fc in fcurves(obj):
             out["keys"][f"{fc.data_path}[{fc.array_index}]"] = [
                 (tuple(k.co), tuple(k.handle_left), tuple(k.handle_right), k.interpolation)
-                for k in fc.keyframe_points]
+                for k in fc.keyframe_points
+            ]
     return out
 
 

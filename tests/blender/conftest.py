@@ -51,7 +51,7 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def extension_zip(tmp_path_factory):
-    from gnochi_core.blender_build import build_extension
+    from gnochi_core.cli.blender_build import build_extension
 
     out = tmp_path_factory.mktemp("extension")
     result = build_extension(out)
@@ -66,7 +66,7 @@ def installed_user_dir(tmp_path_factory, extension_zip):
         pytest.skip("needs the bpy module")
     user = tmp_path_factory.mktemp("blender_user")
     work = tmp_path_factory.mktemp("install")
-    body = f'''
+    body = f"""
     import time
     t0 = time.perf_counter()
     r = bpy.ops.extensions.package_install_files(
@@ -76,7 +76,7 @@ def installed_user_dir(tmp_path_factory, extension_zip):
     RESULT["enabled"] = ADDON in bpy.context.preferences.addons
     import gnochi_core
     RESULT["gnochi_core"] = gnochi_core.__file__
-    '''
+    """
     res = run_bpy(body, user, work, enable=False)
     assert res["install"] == ["FINISHED"], res
     assert res["enabled"], res

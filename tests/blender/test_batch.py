@@ -15,7 +15,7 @@ from _harness import REPO, run_bpy
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
-MAKE_SHOT = r'''
+MAKE_SHOT = r"""
 import _scene as S
 bpy.ops.wm.read_factory_settings(use_empty=True)
 cond = S.build_rig("Mixamo", "mixamo", fbx_style=True)
@@ -24,9 +24,9 @@ S.pose_rig(cond, {P + "LeftArm": ((0, 0, 1), -0.8), P + "RightForeArm": ((1, 0, 
                   P + "Hips": ((0, 1, 0), 0.2)}, key_frames=(1, 5, 10))
 bpy.context.scene.frame_start, bpy.context.scene.frame_end = 1, 10
 bpy.ops.wm.save_as_mainfile(filepath=os.environ["SHOT"])
-'''
+"""
 
-CHECK_OUT = r'''
+CHECK_OUT = r"""
 import _scene as S
 bpy.ops.wm.open_mainfile(filepath=os.environ["OUT"])
 reaction = bpy.data.objects[os.environ["REACTION"]]
@@ -36,7 +36,7 @@ for fc in S.fcurves(reaction):
 RESULT["reaction_key_frames"] = sorted(frames)
 RESULT["reaction_fcurves"] = len(S.fcurves(reaction))
 RESULT["cond"] = S.snapshot(bpy.data.objects["Mixamo"])["keys"]
-'''
+"""
 
 
 def _sha(p: Path) -> str:
@@ -51,10 +51,15 @@ def _shot(user: Path, tmp_path: Path) -> Path:
 
 def _check(user: Path, tmp_path: Path, out: Path, shot: Path, reaction: str) -> dict:
     res = run_bpy(CHECK_OUT, user, tmp_path, env={"OUT": str(out), "REACTION": reaction})
-    base = run_bpy(CHECK_OUT.replace('os.environ["OUT"]', 'os.environ["SHOT"]')
-                   .replace('reaction = bpy.data.objects[os.environ["REACTION"]]',
-                            'reaction = bpy.data.objects["Mixamo"]'),
-                   user, tmp_path, env={"SHOT": str(shot), "REACTION": "Mixamo"})
+    base = run_bpy(
+        CHECK_OUT.replace('os.environ["OUT"]', 'os.environ["SHOT"]').replace(
+            'reaction = bpy.data.objects[os.environ["REACTION"]]',
+            'reaction = bpy.data.objects["Mixamo"]',
+        ),
+        user,
+        tmp_path,
+        env={"SHOT": str(shot), "REACTION": "Mixamo"},
+    )
     assert res["reaction_key_frames"] == list(range(1, 11))
     assert res["cond"] == base["cond"], "the batch changed the conditioning's keys"
     return res
@@ -67,7 +72,8 @@ def test_shipped_script_as_blender_runs_it(installed_user_dir, tmp_path):
     shot = _shot(user, tmp_path)
     sha = _sha(shot)
     out = tmp_path / "keyed.blend"
-    res = run_bpy(r'''
+    res = run_bpy(
+        r"""
 import runpy
 shot, out = os.environ["SHOT"], os.environ["OUT"]
 bpy.ops.wm.open_mainfile(filepath=shot)
@@ -90,7 +96,11 @@ with contextlib.redirect_stdout(buf):
         RESULT["code"] = e.code
 RESULT["summary"] = json.loads(buf.getvalue().strip().splitlines()[-1])
 RESULT["session_file"] = bpy.data.filepath
-''', user, tmp_path, env={"SHOT": str(shot), "OUT": str(out)})
+""",
+        user,
+        tmp_path,
+        env={"SHOT": str(shot), "OUT": str(out)},
+    )
     assert res["refused"] == 2
     assert res["code"] == 0
     s = res["summary"]
@@ -110,9 +120,28 @@ def test_cli_batch(installed_user_dir, tmp_path):
     env = dict(os.environ)
     for k in ("RESOURCES", "CONFIG", "SCRIPTS", "EXTENSIONS"):
         env["BLENDER_USER_" + k] = str(tmp_path / "cli_user" / k.lower())
-    cmd = [sys.executable, "-m", "gnochi_core.cli.main", "blender", "batch", "--blend", str(shot),
-           "--conditioning", "Mixamo", "--frames", "1-10", "--samples", "1", "--seed", "7",
-           "--smooth", "1", "--out", str(out), "--json"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "gnochi_core.cli.main",
+        "blender",
+        "batch",
+        "--blend",
+        str(shot),
+        "--conditioning",
+        "Mixamo",
+        "--frames",
+        "1-10",
+        "--samples",
+        "1",
+        "--seed",
+        "7",
+        "--smooth",
+        "1",
+        "--out",
+        str(out),
+        "--json",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
     s = json.loads(proc.stdout)
@@ -123,7 +152,7 @@ def test_cli_batch(installed_user_dir, tmp_path):
     _check(user, tmp_path, out, shot, s["reaction"])
     # Writing over the input, or over an existing output without --force, is refused.
     for extra in (["--out", str(shot)], ["--out", str(out)]):
-        bad = cmd[:cmd.index("--out")] + extra
+        bad = cmd[: cmd.index("--out")] + extra
         p = subprocess.run(bad, capture_output=True, text=True, env=env, cwd=REPO, timeout=600)
         assert p.returncode == 2 and "error:" in p.stderr, p.stderr[-2000:]
     assert _sha(shot) == sha
@@ -142,7 +171,8 @@ def test_shipped_script_from_a_bare_copy(extension_zip, tmp_path):
         z.extractall(copy)
     files_before = sorted(p.relative_to(copy) for p in copy.rglob("*"))
     out = tmp_path / "bare.blend"
-    res = run_bpy(r'''
+    res = run_bpy(
+        r"""
 import runpy, io, contextlib
 shot, out, script = os.environ["SHOT"], os.environ["OUT"], os.environ["SCRIPT"]
 try:
@@ -162,8 +192,12 @@ with contextlib.redirect_stdout(buf):
 RESULT["summary"] = json.loads(buf.getvalue().strip().splitlines()[-1])
 import gnochi_core
 RESULT["core"] = gnochi_core.__file__
-''', user, tmp_path, enable=False,
-        env={"SHOT": str(shot), "OUT": str(out), "SCRIPT": str(copy / "batch.py")})
+""",
+        user,
+        tmp_path,
+        enable=False,
+        env={"SHOT": str(shot), "OUT": str(out), "SCRIPT": str(copy / "batch.py")},
+    )
     assert res["code"] == 0
     assert res["summary"]["frames"] == 10 and res["summary"]["keys"] == 10
     assert not Path(res["core"]).is_relative_to(copy)  # unpacked into a temp folder

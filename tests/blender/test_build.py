@@ -33,8 +33,19 @@ def test_manifest_and_contents(extension_zip):
     assert extension_zip.wheel.endswith("-py3-none-any.whl")  # pure Python: any platform
     assert "platforms" not in m
     names = set(extension_zip.members)
-    for f in ("__init__.py", "operators.py", "panels.py", "properties.py", "bridge.py",
-              "session.py", "batch.py", "blender_manifest.toml", f"wheels/{extension_zip.wheel}"):
+    for f in (
+        "__init__.py",
+        "operators.py",
+        "panels.py",
+        "properties.py",
+        "bridge.py",
+        "controls.py",
+        "convert.py",
+        "session.py",
+        "batch.py",
+        "blender_manifest.toml",
+        f"wheels/{extension_zip.wheel}",
+    ):
         assert f in names
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
     with zipfile.ZipFile(extension_zip.zip) as z:
@@ -42,7 +53,7 @@ def test_manifest_and_contents(extension_zip):
             inner = set(wheel.namelist())
     assert "gnochi_core/assets/open_body.npz" in inner
     assert any(n.startswith("gnochi_core/assets/poses/") and n.endswith(".json") for n in inner)
-    assert "gnochi_core/copilot.py" in inner
+    assert "gnochi_core/copilot/copilot.py" in inner
     # numpy-only runtime: nothing compiled, no torch
     assert not [n for n in inner if n.endswith((".so", ".pyd", ".dylib"))]
 
@@ -54,13 +65,18 @@ def test_blender_validator_accepts_the_zip(extension_zip, tmp_path):
 
     spec = importlib.util.find_spec("bpy")
     tool = next(Path(spec.origin).parent.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
-    proc = subprocess.run([sys.executable, str(tool), "validate", str(extension_zip.zip)],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, str(tool), "validate", str(extension_zip.zip)],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 def test_build_is_reproducible(tmp_path):
-    from gnochi_core.blender_build import build_extension
+    from gnochi_core.cli.blender_build import build_extension
 
     a = build_extension(tmp_path / "a")
     b = build_extension(tmp_path / "b")
@@ -71,7 +87,8 @@ def test_install_enable_disable_in_stock_blender(installed_user_dir, tmp_path):
     # Installed from the zip (conftest), gnochi_core came from the extension's own wheel.
     user = Path(installed_user_dir["user_dir"])
     assert Path(installed_user_dir["gnochi_core"]).is_relative_to(user)
-    res = run_bpy('''
+    res = run_bpy(
+        """
     import gnochi_core
     RESULT["core"] = gnochi_core.__file__
     wm = bpy.context.window_manager
@@ -85,10 +102,18 @@ def test_install_enable_disable_in_stock_blender(installed_user_dir, tmp_path):
                              hasattr(bpy.types.Scene, "gnochi"),
                              hasattr(bpy.types.WindowManager, "gnochi")]
     RESULT["ops_after"] = sorted(n for n in dir(bpy.ops.gnochi))
-    ''', user, tmp_path)
+    """,
+        user,
+        tmp_path,
+    )
     assert Path(res["core"]).is_relative_to(user), res["core"]
-    assert res["ops"] == ["add_body", "generate_reaction", "keyframe_reaction",
-                          "measure_candidates", "swap_roles"]
+    assert res["ops"] == [
+        "add_body",
+        "generate_reaction",
+        "keyframe_reaction",
+        "measure_candidates",
+        "swap_roles",
+    ]
     assert res["props"] == [True, True, True]
     assert "GNOCHI_PT_main" in res["panels"] and "GNOCHI_PT_candidates" in res["panels"]
     assert not res["torch"]

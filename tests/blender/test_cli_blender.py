@@ -12,7 +12,7 @@ import pytest
 from gnochi_core.body.rotations import axis_angle_to_quat
 from gnochi_core.cli.blender import batch_parser, parse_frames
 from gnochi_core.cli.main import build_parser, main
-from gnochi_core.data.temporal import smooth_poses
+from gnochi_core.rig.smoothing import smooth_poses
 
 
 def test_parse_frames():
@@ -28,24 +28,80 @@ def test_cli_parses_both_sub_verbs(tmp_path):
     ap = build_parser()
     a = ap.parse_args(["blender", "build-extension", "--out", str(tmp_path), "--json"])
     assert a.blender_verb == "build-extension" and a.json
-    b = ap.parse_args(["blender", "batch", "--blend", "f.blend", "--conditioning", "C",
-                       "--frames", "1-10", "--out", "g.blend"])
-    assert (b.samples, b.seed, b.candidate, b.smooth, b.no_fix, b.refine, b.json) == \
-        (1, 0, 0, 0, False, False, False)
-    c = batch_parser().parse_args(["--conditioning", "C", "--frames", "3", "--out", "g.blend",
-                                   "--samples", "4", "--seed", "9", "--json"])
+    b = ap.parse_args(
+        [
+            "blender",
+            "batch",
+            "--blend",
+            "f.blend",
+            "--conditioning",
+            "C",
+            "--frames",
+            "1-10",
+            "--out",
+            "g.blend",
+        ]
+    )
+    assert (b.samples, b.seed, b.candidate, b.smooth, b.no_fix, b.refine, b.json) == (
+        1,
+        0,
+        0,
+        0,
+        False,
+        False,
+        False,
+    )
+    c = batch_parser().parse_args(
+        [
+            "--conditioning",
+            "C",
+            "--frames",
+            "3",
+            "--out",
+            "g.blend",
+            "--samples",
+            "4",
+            "--seed",
+            "9",
+            "--json",
+        ]
+    )
     assert (c.samples, c.seed, c.json) == (4, 9, True)
 
 
 def test_batch_user_errors_exit_2(tmp_path, capsys):
     missing = tmp_path / "nope.blend"
-    rc = main(["blender", "batch", "--blend", str(missing), "--conditioning", "C", "--frames",
-               "1-3", "--out", str(tmp_path / "o.blend")])
+    rc = main(
+        [
+            "blender",
+            "batch",
+            "--blend",
+            str(missing),
+            "--conditioning",
+            "C",
+            "--frames",
+            "1-3",
+            "--out",
+            str(tmp_path / "o.blend"),
+        ]
+    )
     assert rc == 2 and "no such file" in capsys.readouterr().err
     f = tmp_path / "f.blend"
     f.write_bytes(b"BLENDER")
-    rc = main(["blender", "batch", "--blend", str(f), "--conditioning", "C", "--frames", "9-3",
-               "--out", str(tmp_path / "o.blend")])
+    rc = main(
+        [
+            "blender",
+            "batch",
+            "--blend",
+            str(f),
+            "--conditioning",
+            "C",
+            "--frames",
+            "9-3",
+            "--out",
+            str(tmp_path / "o.blend"),
+        ]
+    )
     assert rc == 2 and "--frames" in capsys.readouterr().err
 
 

@@ -71,7 +71,9 @@ def draw_panels():
 
 
 def test_wrong_contexts(installed_user_dir, tmp_path):
-    run_bpy(COMMON + r'''
+    run_bpy(
+        COMMON
+        + r"""
 # 1. An empty scene: only Add GNOCHI body can run.
 fresh()
 assert polls() == {"generate_reaction": False, "keyframe_reaction": False,
@@ -155,7 +157,7 @@ assert len(bpy.context.window_manager.gnochi.candidates) == 0
 bpy.context.scene.gnochi.reaction = None
 b = importlib.import_module(ADDON + ".bridge")
 saved, b._cache["copilot"] = b._cache["copilot"], None
-import gnochi_core.copilot as C
+import gnochi_core.copilot.copilot as C
 real_default = C.Copilot.default
 def _missing(*a, **k):
     raise FileNotFoundError("no shipped weights: reinstall the GNOCHI extension")
@@ -171,4 +173,7 @@ drawn = draw_panels()
 assert ("list", "GNOCHI_UL_candidates", False) in drawn
 assert ("prop", "blend_t", False) in drawn
 assert any(k == "label" and t.startswith("Inter:") for k, t, _ in drawn)
-''', Path(installed_user_dir["user_dir"]), tmp_path)
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+    )

@@ -10,7 +10,7 @@ from _harness import run_bpy
 
 pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
-SETUP = r'''
+SETUP = r"""
 import time
 import numpy as np
 import _scene as S
@@ -28,11 +28,13 @@ bpy.context.scene.frame_set(5)
 bpy.context.view_layer.objects.active = cond
 cond.select_set(True)
 before = S.snapshot(cond)
-'''
+"""
 
 
 def test_generate_slider_keyframe_undo(installed_user_dir, tmp_path):
-    res = run_bpy(SETUP + r'''
+    res = run_bpy(
+        SETUP
+        + r"""
 wm = bpy.context.window_manager
 session, settings = wm.gnochi, bpy.context.scene.gnochi
 session.samples, session.seed = 4, 3
@@ -149,13 +151,18 @@ assert "GNOCHI reaction" not in bpy.data.objects
 cond = bpy.data.objects["Mixamo"]
 assert bpy.context.scene.gnochi.reaction is None
 assert S.snapshot(cond) == before, "undo did not restore the conditioning"
-''', Path(installed_user_dir["user_dir"]), tmp_path)
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+    )
     print(res)
     assert res["distance_m"] < 1.5
 
 
 def test_undo_restores_an_existing_reaction_pose(installed_user_dir, tmp_path):
-    run_bpy(SETUP + r'''
+    run_bpy(
+        SETUP
+        + r"""
 react = S.build_rig("Other", "mixamo", fbx_style=False, location=(1.0, 0.0, 0.0), roll_seed=5)
 S.pose_rig(react, {P + "LeftUpLeg": ((1, 0, 0), 0.4)}, key_frames=(1, 20))
 bpy.context.scene.frame_set(5)
@@ -170,11 +177,16 @@ assert S.snapshot(react)["keys"] == react_before["keys"], "Generate touched exis
 bpy.ops.ed.undo()
 assert S.snapshot(bpy.data.objects["Other"]) == react_before
 assert S.snapshot(bpy.data.objects["Mixamo"]) == before
-''', Path(installed_user_dir["user_dir"]), tmp_path)
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+    )
 
 
 def test_generate_from_pose_mode_creates_the_reaction(installed_user_dir, tmp_path):
-    run_bpy(SETUP + r'''
+    run_bpy(
+        SETUP
+        + r"""
 bpy.ops.object.mode_set(mode="POSE")
 assert bpy.context.mode == "POSE"
 assert bpy.ops.gnochi.generate_reaction('EXEC_DEFAULT', True) == {"FINISHED"}
@@ -186,4 +198,7 @@ assert S.snapshot(cond) == before
 mesh = bpy.data.objects["GNOCHI reaction mesh"]
 assert mesh.parent.name == "GNOCHI reaction" and mesh.modifiers[0].object.name == "GNOCHI reaction"
 assert mesh.data.materials[0].diffuse_color[1] > mesh.data.materials[0].diffuse_color[0]
-''', Path(installed_user_dir["user_dir"]), tmp_path)
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+    )

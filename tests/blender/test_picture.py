@@ -1,9 +1,14 @@
 """The README picture: a headless Workbench render of a conditioning GNOCHI body posed from a
-shipped example and the reaction Generate gives it, both as Blender deformed them
-(docs/img/blender_reaction.png; with untrained test weights it goes to a temp folder only)."""
+shipped example and the reaction Generate gives it, both as Blender deformed them.
+
+The test writes to a temp folder only. `scripts/blender_picture.sh` runs it with
+GNOCHI_DOCS_PICTURE set, which also copies the render to docs/img/blender_reaction.png (with
+the shipped weights only: untrained test weights make no picture worth showing)."""
 
 from __future__ import annotations
 
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +21,12 @@ DOCS_PNG = REPO / "docs" / "img" / "blender_reaction.png"
 
 
 def test_render_conditioning_and_reaction(installed_user_dir, tmp_path):
-    # Only trained weights make a picture worth showing.
-    target = DOCS_PNG if weights_kind() == "shipped" else tmp_path / "blender_reaction.png"
-    res = run_bpy(r'''
+    target = tmp_path / "blender_reaction.png"
+    res = run_bpy(
+        r"""
 import numpy as np
-from gnochi_core.data.examples import resolve_pose
-from gnochi_core.data import retarget as rt
+from gnochi_core.io.examples import resolve_pose
+from gnochi_core.rig.frames import blender_to_gnochi
 from gnochi_core.render import GREEN, PURPLE
 from gnochi_core.render.blender import render_with_blender
 
@@ -52,14 +57,17 @@ for arm, color in ((cond, PURPLE), (reaction, GREEN)):
     v = (np.array(ob.matrix_world) @ np.c_[v.reshape(-1, 3), np.ones(len(me.vertices))].T).T[:, :3]
     f = np.empty(len(me.polygons) * 3, np.int32)
     me.polygons.foreach_get("vertices", f)
-    meshes.append({"vertices": rt.blender_to_gnochi(v), "faces": f.reshape(-1, 3),
+    meshes.append({"vertices": blender_to_gnochi(v), "faces": f.reshape(-1, 3),
                    "color": color, "name": arm.name})
     ob.to_mesh_clear()
 render_with_blender(meshes, os.environ["PNG"], 768, 768, view=(35.0, 10.0))
 c = wm.gnochi.candidates[best]
 RESULT.update(inter=c.inter_cm3, dist=c.min_distance_m, contact=c.contact, best=best)
-''', Path(installed_user_dir["user_dir"]), tmp_path,
-        env={"PNG": str(target), "EXAMPLE": "hand_on_shoulder"})
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+        env={"PNG": str(target), "EXAMPLE": "hand_on_shoulder"},
+    )
     mpimg = pytest.importorskip("matplotlib.image")
     img = np.round(mpimg.imread(target) * 255)
     assert img.shape[:2] == (768, 768)
@@ -69,3 +77,5 @@ RESULT.update(inter=c.inter_cm3, dist=c.min_distance_m, contact=c.contact, best=
     assert purple.mean() > 0.01 and green.mean() > 0.01, (purple.mean(), green.mean())
     print(res, target)
     assert np.isfinite(res["inter"])
+    if os.environ.get("GNOCHI_DOCS_PICTURE") and weights_kind() == "shipped":
+        shutil.copyfile(target, DOCS_PNG)

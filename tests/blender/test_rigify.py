@@ -20,8 +20,9 @@ import _scene as S
 from mathutils import Matrix
 from gnochi_core.body.rotations import axis_angle_to_matrix
 from gnochi_core.body.skeleton import JOINT_NAMES
-from gnochi_core.data import retarget as rt
-from gnochi_core.data.posefile import Pose
+from gnochi_core.rig.control_rig import rotation_angle
+from gnochi_core.rig.frames import blender_to_gnochi, nearest_rotation
+from gnochi_core.io.posefile import Pose
 
 bridge = S.reset()
 sess = importlib.import_module(ADDON + ".session")
@@ -56,9 +57,9 @@ def def_errors(pose):
     ev = rig.evaluated_get(bpy.context.evaluated_depsgraph_get())
     out = {}
     for j, b in r.mapping.items():
-        M = rt.blender_to_gnochi(np.array(ev.matrix_world @ ev.pose.bones[b].matrix))
-        R, T = rt.nearest_rotation(M[:3, :3]), want[r.rig.index(b)]
-        full = rt.rotation_angle(R, T[:3, :3])
+        M = blender_to_gnochi(np.array(ev.matrix_world @ ev.pose.bones[b].matrix))
+        R, T = nearest_rotation(M[:3, :3]), want[r.rig.index(b)]
+        full = rotation_angle(R, T[:3, :3])
         ang = np.arccos(np.clip(R[:, 1] @ T[:3, 1], -1.0, 1.0)) if j.endswith("_hand") else full
         out[j] = (float(np.degrees(ang)), 100.0 * float(np.linalg.norm(M[:3, 3] - T[:3, 3])),
                   float(np.degrees(full)))
@@ -72,7 +73,7 @@ def readback_errors(pose):
                                ground_scale=session.ground_scale)
     keep = [i for i, n in enumerate(JOINT_NAMES) if not n.endswith("_hand")]
     Ra, Rb = axis_angle_to_matrix(back.axis_angle[keep]), axis_angle_to_matrix(pose.axis_angle[keep])
-    return (float(np.degrees(rt.rotation_angle(Ra, Rb)).max()),
+    return (float(np.degrees(rotation_angle(Ra, Rb)).max()),
             100.0 * float(np.abs(back.transl - pose.transl).max()))
 
 
@@ -98,7 +99,8 @@ assert bpy.ops.gnochi.generate_reaction('EXEC_DEFAULT', True) == {"FINISHED"}
 RESULT["generate_s"] = time.perf_counter() - t0
 assert settings.reaction == rig and "deg off" not in session.status, session.status
 check(sess.unpack_pose(session.candidates[0].pose_hex), "candidate0")
-RESULT["write_error"] = bridge.write_error(rig)
+controls = importlib.import_module(S.ADDON + ".controls")
+RESULT["write_error"] = controls.write_error(rig)
 assert S.snapshot(cond) == cond_before, "Generate changed the conditioning armature"
 assert S.snapshot(rig)["keys"] == rig_before["keys"], "Generate touched the reaction's keys"
 assert all(rig.pose.bones[b]["IK_FK"] == 1.0 for b in SWITCHES)

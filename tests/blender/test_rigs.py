@@ -12,11 +12,12 @@ pytestmark = [pytest.mark.blender, pytest.mark.slow]
 
 
 def test_presets_round_trip_and_generate(installed_user_dir, tmp_path):
-    res = run_bpy(r'''
+    res = run_bpy(
+        r"""
 import math
 import numpy as np
 import _scene as S
-from gnochi_core.data.posefile import Pose
+from gnochi_core.io.posefile import Pose
 
 CASES = [  # (preset built, detected preset, build options)
     ("mixamo", "mixamo", dict(fbx_style=True)),                 # FBX import: cm, rotated, 0.01
@@ -84,5 +85,8 @@ d = float(np.linalg.norm(S.bone_world_head(reaction, "pelvis")
 out["giant_distance"] = d
 assert d < 3.0, d  # placement scales with the character
 RESULT.update(out)
-''', Path(installed_user_dir["user_dir"]), tmp_path)
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+    )
     print(res)

@@ -1,0 +1,177 @@
+"""Dataset on disk: shards plus a manifest (format ``gnochi-dataset/1``).
+
+Layout of a dataset folder::
+
+    manifest.json          counts, seeds, preset, code version, sources, groups + their split
+    shard-00000.npz        np.savez_compressed, allow_pickle=False; arrays below
+    ...
+
+Shard arrays (N pairs; world coordinates, both people on the manifest's body):
+
+- ``a_axis_angle (N, 24, 3)``, ``a_transl (N, 3)``: person A (the conditioning C by default)
+- ``b_axis_angle (N, 24, 3)``, ``b_transl (N, 3)``: person B (the reaction R)
+- ``group (N,) int32``: index into ``manifest["groups"]`` (a name -> split, source, archetype)
+- ``variant (N,) int32``: 0 for a base pair, k >= 1 for its k-th augmented variant
+- ``inter_cm3 (N,)``, ``min_distance_m (N,)``: the exact check of the stored pair
+
+Every file is written atomically; the manifest is written last, so a folder with a manifest
+whose shards all exist and match their recorded sha256 is complete.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gnochi_core.util.files import atomic_write_json, atomic_write_npz, read_versioned
+
+DATASET_FORMAT = "gnochi-dataset/1"
+SHARD_KEYS = (
+    "a_axis_angle",
+    "a_transl",
+    "b_axis_angle",
+    "b_transl",
+    "group",
+    "variant",
+    "inter_cm3",
+    "min_distance_m",
+)
+_SHAPES = {
+    "a_axis_angle": (24, 3),
+    "a_transl": (3,),
+    "b_axis_angle": (24, 3),
+    "b_transl": (3,),
+    "group": (),
+    "variant": (),
+    "inter_cm3": (),
+    "min_distance_m": (),
+}
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}.npz"
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_shard(path: str | Path, arrays: dict) -> dict:
+    """Validate and atomically write one shard; returns its manifest entry."""
+    path = Path(path)
+    n = None
+    clean = {}
+    for k in SHARD_KEYS:
+        if k not in arrays:
+            raise ValueError(f"shard {path.name}: missing array {k!r}")
+        a = np.asarray(arrays[k])
+        if n is None:
+            n = a.shape[0]
+        if a.shape != (n,) + _SHAPES[k]:
+            raise ValueError(f"shard {path.name}: {k} must be {(n,) + _SHAPES[k]}, got {a.shape}")
+        if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+            raise ValueError(f"shard {path.name}: {k} contains NaN or inf")
+        clean[k] = a.astype(np.int32) if k in ("group", "variant") else a.astype(np.float64)
+    atomic_write_npz(path, **clean)
+    return {"file": path.name, "pairs": int(n), "sha256": file_sha256(path)}
+
+
+def write_manifest(folder: str | Path, manifest: dict) -> Path:
+    manifest = dict(manifest)
+    manifest["format"] = DATASET_FORMAT
+    return atomic_write_json(Path(folder) / "manifest.json", manifest)
+
+
+def read_manifest(folder: str | Path) -> dict:
+    folder = Path(folder)
+    path = folder / "manifest.json"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{folder} is not a dataset (no manifest.json); build one with "
+            "`gnochi dataset build --preset tiny --out DIR`"
+        )
+    m = read_versioned(path, DATASET_FORMAT, "dataset manifest")
+    for key in ("groups", "shards"):
+        if key not in m:
+            raise ValueError(f"{path}: manifest lacks {key!r}")
+    return m
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """All (or one split's) pairs of a dataset folder, concatenated. Arrays as in SHARD_KEYS."""
+
+    arrays: dict
+    manifest: dict
+    group_names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.arrays["group"].shape[0])
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.arrays[key]
+
+    def split_of_group(self) -> np.ndarray:
+        """(G,) split name per group index."""
+        return np.array([self.manifest["groups"][g]["split"] for g in self.group_names])
+
+    def pair(self, i: int):
+        from gnochi_core.pose import Pair, Pose
+
+        a = Pose(
+            self.arrays["a_axis_angle"][i],
+            self.arrays["a_transl"][i],
+            body=self.manifest.get("body", "open"),
+        )
+        b = Pose(
+            self.arrays["b_axis_angle"][i],
+            self.arrays["b_transl"][i],
+            body=self.manifest.get("body", "open"),
+        )
+        g = self.group_names[int(self.arrays["group"][i])]
+        return Pair(
+            a,
+            b,
+            body=a.body,
+            meta={
+                "group": g,
+                "variant": int(self.arrays["variant"][i]),
+                **{k: v for k, v in self.manifest["groups"][g].items()},
+            },
+        )
+
+
+def load_dataset(folder: str | Path, split: str | None = None, verify: bool = False) -> Dataset:
+    """Load a dataset folder; `split` = 'train' | 'test' | None (all). `verify` checks sha256."""
+    folder = Path(folder)
+    m = read_manifest(folder)
+    if split not in (None, "train", "test"):
+        raise ValueError(f"split must be 'train', 'test' or None, got {split!r}")
+    names = tuple(m["groups"].keys())
+    parts: dict[str, list] = {k: [] for k in SHARD_KEYS}
+    for entry in m["shards"]:
+        path = folder / entry["file"]
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{folder}: shard {entry['file']} is missing; rebuild or resume the build"
+            )
+        if verify and file_sha256(path) != entry["sha256"]:
+            raise ValueError(f"{path}: checksum mismatch; the shard is corrupt, rebuild it")
+        with np.load(path, allow_pickle=False) as z:
+            for k in SHARD_KEYS:
+                parts[k].append(z[k])
+    arrays = {
+        k: (np.concatenate(v) if v else np.zeros((0,) + _SHAPES[k])) for k, v in parts.items()
+    }
+    if split is not None:
+        splits = np.array([m["groups"][g]["split"] for g in names])
+        keep = splits[arrays["group"]] == split if len(names) else np.zeros(0, bool)
+        arrays = {k: v[keep] for k, v in arrays.items()}
+    return Dataset(arrays=arrays, manifest=m, group_names=names)
