@@ -116,6 +116,8 @@ def select_frames(frames, num_frames: int, source="<bvh>", what: str = "frame") 
     if frames is None:
         return np.arange(num_frames, dtype=np.int64)
     idx = np.atleast_1d(np.asarray(frames))
+    if idx.size == 0:
+        raise ValueError(f"{source}: {what} selects no frames")
     if idx.ndim != 1 or idx.dtype.kind not in "iu":
         raise ValueError(f"{source}: {what} must be whole frame numbers, got {frames!r}")
     idx = idx.astype(np.int64)
@@ -154,7 +156,16 @@ def import_bvh(
     bvh = load_take(path) if bvh is None else bvh
     rig, W, preset, mapping = bvh_rig(bvh, source=path, mapping=mapping, scale=scale, up=up)
     idx = select_frames(frames, bvh.num_frames, path)
-    rt = Retargeter(rig, mapping, as_body(body), ground_scale=ground_scale)
+    try:
+        rt = Retargeter(rig, mapping, as_body(body), ground_scale=ground_scale)
+    except ValueError as e:
+        if "not upright" not in str(e):
+            raise ValueError(f"{path}: {e}") from None
+        other = "z" if up == "y" else "y"
+        raise ValueError(
+            f"{path}: the skeleton is not upright when read as {up.upper()}-up; if the "
+            f"file is {other.upper()}-up (as Blender exports), read it with --up {other}"
+        ) from None
     aa, transl = rt.to_smpl(W[idx])
     return (
         aa,
