@@ -14,9 +14,11 @@ reaction, or a new GNOCHI body) is keyed on every frame; the conditioning is onl
 
 The input is never written: OUT must be another path (an older OUT is replaced only with
 --force), the session's file stays the input, and the input's sha256 is checked after saving.
-Progress goes to stderr; the summary (frames, mean Inter, contact rate) to stdout, or one JSON
-object with --json: {"frames", "keys", "inter_cm3_mean", "contact_rate", "out", ...}.
-Exit status: 0 done, 2 bad arguments or scene, 1 failure.
+Progress goes to stderr (`gnochi_core.util.progress`: a line every few seconds with the frames
+done, the rate and the ETA, or a tqdm bar on a terminal where tqdm is installed); the summary
+(frames, mean Inter, contact rate) to stdout, or one JSON object with --json: {"frames",
+"keys", "inter_cm3_mean", "contact_rate", "out", ...}.
+Exit status: 0 done, 2 bad arguments, scene or file (one line naming it), 1 failure.
 
 Run as a script, it finds gnochi_core in the enabled extension, or else unpacks the bundled
 wheel into a temporary folder (never into the add-on's own folder).
@@ -76,9 +78,10 @@ def run(args, bridge=None) -> dict:
     """Key the reaction over args.frames in the open file and save it to args.out."""
     import bpy
 
-    from gnochi_core.cli.blender import parse_frames
+    from gnochi_core.cli.blender import blender_error, parse_frames
     from gnochi_core.pose import Pose
     from gnochi_core.rig.smoothing import smooth_poses
+    from gnochi_core.util.progress import Progress
 
     bridge = _bridge() if bridge is None else bridge
     t0 = time.perf_counter()
@@ -111,6 +114,7 @@ def run(args, bridge=None) -> dict:
     # 1. Decode one z against the conditioning's pose on every frame
     poses, inter, contact = [], [], []
     z = scale = None
+    decoded = Progress(len(frames), "GNOCHI batch: decoded", unit="frames")
     try:
         for i, f in enumerate(frames):
             scene.frame_set(f)
@@ -125,7 +129,8 @@ def run(args, bridge=None) -> dict:
             inter.append(float(r.inter_cm3))
             contact.append(bool(r.contact))
             wm.progress_update(i + 1)
-            log.info(
+            decoded.update()
+            log.debug(
                 "frame %d (%d/%d): Inter %.1f cm3, min distance %.1f cm%s",
                 f,
                 i + 1,
@@ -142,18 +147,26 @@ def run(args, bridge=None) -> dict:
                 args.smooth,
             )
             poses = [Pose(a, t) for a, t in zip(aa, tr)]
+        decoded.close()
         # 3. Pose and key the reaction on every frame
+        keyed = Progress(len(frames), "GNOCHI batch: keyed", unit="frames")
         for i, (f, pose) in enumerate(zip(frames, poses)):
             bridge.write_pose(reaction, pose, ground_scale=scale)
             bridge.keyframe_pose(reaction, f)
             wm.progress_update(len(frames) + i + 1)
+            keyed.update()
+        keyed.close()
     finally:
+        decoded.close()
         wm.progress_end()
         scene.frame_set(frame_was)
     scene.gnochi.conditioning, scene.gnochi.reaction = cond, reaction
     # 4. Save a copy; the session (and the input file) stay as they were
     out.parent.mkdir(parents=True, exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=str(out), copy=True, check_existing=False)
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(out), copy=True, check_existing=False)
+    except RuntimeError as e:
+        raise blender_error("--out", out, e, "write") from None
     if _sha256(blend) != sha_in:
         raise RuntimeError(f"internal error: the input {blend} changed during the batch")
     keys = _keyed_frames(reaction, first, last)
@@ -273,15 +286,17 @@ def main(argv: list[str] | None = None) -> int:
         from gnochi_core.cli.blender import batch_parser
 
         args = batch_parser(prog="blender -b F --python batch.py --").parse_args(argv)
-    except SystemExit as e:  # argparse already printed the usage
+    except SystemExit as e:  # argparse already printed its error line (or the help)
         return 2 if e.code else 0
     except ImportError as e:
         print(f"gnochi batch: error: {e}", file=sys.stderr)
         return 1
+    from gnochi_core.cli.main import USER_ERRORS, describe_error
+
     try:
         result = run(args, bridge)
-    except (ValueError, FileNotFoundError, FileExistsError) as e:
-        print(f"gnochi batch: error: {e}", file=sys.stderr)
+    except USER_ERRORS as e:
+        print(f"gnochi batch: error: {describe_error(e)}", file=sys.stderr)
         return 2
     if args.json:
         print(json.dumps(result))

@@ -11,7 +11,9 @@ if [ ! -x "$venv/bin/python" ]; then
   echo "setup: creating $venv with $py" >&2
   "$py" -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip >&2
+# setuptools as pyproject.toml's build-system needs it: `gnochi blender build-extension` builds the
+# wheel without isolation, with the setuptools of this venv
+"$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip 'setuptools>=77' >&2
 stamp="$venv/.gnochi-installed$extras"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   echo "setup: installing gnochi$extras into $venv" >&2

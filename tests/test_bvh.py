@@ -383,7 +383,9 @@ def test_write_pairs_dir_replaces_old_files(tmp_path):
     pose = Pose.rest()
     pairs = [Pair(pose, Pose.rest(transl=(0, 0, i)), meta={"group": "g"}) for i in range(3)]
     write_pairs_dir(tmp_path, pairs, {"source": "test"})
-    m = write_pairs_dir(tmp_path, pairs[:1], {"source": "test"})
+    with pytest.raises(FileExistsError, match="--overwrite"):  # an earlier folder is kept
+        write_pairs_dir(tmp_path, pairs[:1], {"source": "test"})
+    m = write_pairs_dir(tmp_path, pairs[:1], {"source": "test"}, overwrite=True)
     assert (
         m["files"] == ["pair-00000.json"]
         and sorted(p.name for p in tmp_path.glob("pair-*")) == m["files"]

@@ -289,7 +289,9 @@ def test_bad_npz(tmp_path):
         axis_angle=np.array([None] * 72, dtype=object).reshape(24, 3),
         transl=np.zeros(3),
     )
-    with pytest.raises(ValueError, match="without pickles"):
+    with pytest.raises(
+        ValueError, match="obj.npz: .*pickled Python objects, which GNOCHI never loads"
+    ):
         read_pose(tmp_path / "obj.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(ValueError, match="junk.npz"):

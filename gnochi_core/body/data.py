@@ -25,6 +25,11 @@ import numpy as np
 from gnochi_core.body.skeleton import NUM_JOINTS, PARENTS
 
 BODY_FORMAT = "gnochi-body/1"
+#: How to re-create a damaged body file (in error messages).
+BODY_FIX = (
+    "re-create it (`python scripts/bake_open_body.py` for the open body, or export the "
+    "body again); reinstall gnochi if it is the shipped asset"
+)
 
 
 @dataclass(frozen=True)
@@ -79,38 +84,41 @@ class BodyData:
 
     @classmethod
     def from_npz(cls, path: str | Path) -> "BodyData":
+        from gnochi_core.util.files import read_npz
+
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"body file not found: {path}")
-        with np.load(path, allow_pickle=False) as z:
-            fmt = str(z["format"]) if "format" in z else "<missing>"
-            if fmt != BODY_FORMAT:
-                raise ValueError(
-                    f"{path}: body format {fmt!r} is not {BODY_FORMAT!r}; re-bake it with "
-                    "`python scripts/bake_open_body.py` or load SMPL with --body smpl"
-                )
-            missing = [
-                k
-                for k in ("v_template", "faces", "weights", "J_regressor", "parents")
-                if k not in z
-            ]
-            if missing:
-                raise ValueError(f"{path}: body file lacks {missing}")
-            opt = {
-                k: np.asarray(z[k], dtype=np.float64) if k in z else None
-                for k in ("shapedirs", "posedirs", "capsules")
-            }
-            return cls(
-                v_template=np.asarray(z["v_template"], dtype=np.float64),
-                faces=np.asarray(z["faces"], dtype=np.int64),
-                weights=np.asarray(z["weights"], dtype=np.float64),
-                J_regressor=np.asarray(z["J_regressor"], dtype=np.float64),
-                parents=np.asarray(z["parents"], dtype=np.int64),
-                kind=str(z["kind"]) if "kind" in z else "open",
-                beta_names=tuple(json.loads(str(z["beta_names"]))) if "beta_names" in z else (),
-                meta=json.loads(str(z["meta"])) if "meta" in z else {},
-                **opt,
+        z = read_npz(path, "body file", BODY_FIX)
+        fmt = str(z["format"]) if "format" in z else "<missing>"
+        if fmt != BODY_FORMAT:
+            raise ValueError(
+                f"{path}: body format {fmt!r} is not {BODY_FORMAT!r}; re-bake it with "
+                "`python scripts/bake_open_body.py` or load SMPL with --body smpl"
             )
+        missing = [
+            k for k in ("v_template", "faces", "weights", "J_regressor", "parents") if k not in z
+        ]
+        if missing:
+            raise ValueError(f"{path}: body file lacks {missing}")
+        opt = {
+            k: np.asarray(z[k], dtype=np.float64) if k in z else None
+            for k in ("shapedirs", "posedirs", "capsules")
+        }
+        try:
+            beta_names = tuple(json.loads(str(z["beta_names"]))) if "beta_names" in z else ()
+            meta = json.loads(str(z["meta"])) if "meta" in z else {}
+        except (json.JSONDecodeError, RecursionError) as e:
+            raise ValueError(f"{path}: body beta_names or meta is not valid JSON ({e})") from None
+        return cls(
+            v_template=np.asarray(z["v_template"], dtype=np.float64),
+            faces=np.asarray(z["faces"], dtype=np.int64),
+            weights=np.asarray(z["weights"], dtype=np.float64),
+            J_regressor=np.asarray(z["J_regressor"], dtype=np.float64),
+            parents=np.asarray(z["parents"], dtype=np.int64),
+            kind=str(z["kind"]) if "kind" in z else "open",
+            beta_names=beta_names,
+            meta=meta,
+            **opt,
+        )
 
 
 def validate_body_data(d: BodyData) -> None:

@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.body.data import BODY_FORMAT, BodyData
+from gnochi_core.body.data import BODY_FIX, BODY_FORMAT, BodyData
 from gnochi_core.body.smpl_loader import SMPL_HELP, load_smpl
+from gnochi_core.util.files import check_input_file, read_npz
 
 __all__ = ["load_body_data", "open_body_path", "resolve_body_path", "clear_body_cache", "SMPL_ENV"]
 
@@ -57,10 +58,16 @@ def resolve_body_path(spec: str | os.PathLike | None = None) -> Path:
         if not value:
             raise FileNotFoundError(f"--body smpl needs ${SMPL_ENV}, which is not set. {SMPL_HELP}")
         path = Path(value).expanduser()
-        if not path.is_file():
+        if not path.exists():
             raise FileNotFoundError(
                 f"${SMPL_ENV} points to {path}, which does not exist. {SMPL_HELP}"
             )
+        if path.is_dir():
+            raise ValueError(
+                f"${SMPL_ENV} points to {path}, which is a folder; set it to the model file "
+                "itself (e.g. .../SMPL_NEUTRAL.pkl or .npz)"
+            )
+        check_input_file(path, f"SMPL model (${SMPL_ENV})")
         return path.resolve()
     path = Path(spec).expanduser()
     if path.suffix.lower() not in (".npz", ".pkl"):
@@ -68,8 +75,7 @@ def resolve_body_path(spec: str | os.PathLike | None = None) -> Path:
             f"unknown body {str(spec)!r}: expected 'open', 'smpl', a gnochi-body/1 .npz, "
             "or an SMPL .pkl / .npz path"
         )
-    if not path.is_file():
-        raise FileNotFoundError(f"body file not found: {path} (see assets_readme.md)")
+    check_input_file(path, "body file", "see assets_readme.md")
     return path.resolve()
 
 
@@ -105,13 +111,13 @@ def _load_cached(path: str, size: int, mtime_ns: int, num_betas: int) -> BodyDat
 
 def _is_gnochi_body(path: Path) -> bool:
     """True for a gnochi-body npz; False for an SMPL-style npz; ValueError otherwise."""
-    with np.load(path, allow_pickle=False) as z:
-        files = set(z.files)
-        if "format" in files:
-            fmt = str(z["format"])
-            if fmt == BODY_FORMAT:
-                return True
-            raise ValueError(f"{path}: body format {fmt!r} is not {BODY_FORMAT!r}")
+    z = read_npz(path, "body file", BODY_FIX)
+    files = set(z)
+    if "format" in files:
+        fmt = str(z["format"])
+        if fmt == BODY_FORMAT:
+            return True
+        raise ValueError(f"{path}: body format {fmt!r} is not {BODY_FORMAT!r}")
     if {"v_template", "kintree_table"} <= files:
         return False
     raise ValueError(

@@ -28,6 +28,7 @@ import numpy as np
 
 from gnochi_core.body.data import BodyData
 from gnochi_core.body.skeleton import NUM_JOINTS, PARENTS
+from gnochi_core.util.files import check_input_file, read_npz
 
 __all__ = ["load_smpl", "read_smpl_pickle", "SMPL_HELP"]
 
@@ -37,6 +38,7 @@ SMPL_HELP = (
     "/path/to/SMPL_NEUTRAL.pkl` and pass `--body smpl` (see assets_readme.md)"
 )
 
+_REDOWNLOAD = "re-download the model from https://smpl.is.tue.mpg.de"
 _REQUIRED = ("v_template", "shapedirs", "posedirs", "J_regressor", "weights", "kintree_table", "f")
 _NUM_POSE_FEATURES = (NUM_JOINTS - 1) * 9  # 207
 
@@ -214,14 +216,41 @@ class RestrictedUnpickler(pickle.Unpickler):
 
 
 def read_smpl_pickle(path: str | Path) -> dict:
-    """Parse an SMPL .pkl with the restricted unpickler; values become numpy arrays."""
+    """Parse an SMPL .pkl with the restricted unpickler; values become numpy arrays.
+
+    Every refusal is a pickle.UnpicklingError naming the file: a global outside the SMPL
+    whitelist, a truncated pickle (EOFError), a self-referencing or absurdly deep one
+    (RecursionError), or bytes that are no pickle at all."""
     data = Path(path).read_bytes()
-    obj = RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
+    try:
+        obj = RestrictedUnpickler(io.BytesIO(data), encoding="latin1").load()
+    except pickle.UnpicklingError as e:
+        raise pickle.UnpicklingError(f"{path}: {e}") from None
+    except EOFError:
+        raise pickle.UnpicklingError(
+            f"{path}: the pickle ends early (the file is truncated); {_REDOWNLOAD}"
+        ) from None
+    except RecursionError:
+        raise pickle.UnpicklingError(
+            f"{path}: the pickle is nested too deeply (or refers to itself) to be an SMPL "
+            f"model; {_REDOWNLOAD}"
+        ) from None
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, MemoryError) as e:
+        raise pickle.UnpicklingError(
+            f"{path}: not a readable SMPL pickle ({type(e).__name__}: {e}); {_REDOWNLOAD}"
+        ) from None
     if not isinstance(obj, dict):
         raise ValueError(
             f"{path}: expected a pickled dict of SMPL arrays, got {type(obj).__name__}"
         )
-    return {str(k): _to_plain(v) for k, v in obj.items()}
+    try:
+        return {str(k): _to_plain(v) for k, v in obj.items()}
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    except RecursionError:
+        raise pickle.UnpicklingError(
+            f"{path}: a chumpy value in the pickle refers to itself; {_REDOWNLOAD}"
+        ) from None
 
 
 def _to_plain(v):
@@ -239,9 +268,7 @@ def load_smpl(path: str | Path, num_betas: int = 10) -> BodyData:
     pickle.UnpicklingError for a pickle that names a global outside the SMPL whitelist, and
     ValueError for a file with missing keys or wrong shapes.
     """
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f"SMPL model file not found: {path}. {SMPL_HELP}")
+    path = check_input_file(Path(path).expanduser(), "SMPL model file", SMPL_HELP)
     if num_betas < 0:
         raise ValueError(f"num_betas must be >= 0, got {num_betas}")
     suffix = path.suffix.lower()
@@ -261,10 +288,9 @@ def load_smpl(path: str | Path, num_betas: int = 10) -> BodyData:
 
 def _read_smpl_npz(path: Path) -> dict:
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        return read_npz(path, "SMPL model file", _REDOWNLOAD)
     except ValueError as e:
-        if "allow_pickle" in str(e):
+        if "pickled" in str(e):
             raise ValueError(
                 f"{path}: this .npz holds pickled objects (probably a sparse J_regressor), "
                 "which GNOCHI refuses to load; re-save it with dense numpy arrays, or use the "

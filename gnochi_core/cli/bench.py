@@ -8,12 +8,19 @@ from __future__ import annotations
 
 import importlib
 
+from gnochi_core.cli.argtypes import whole
+
 AREAS = ("collision", "generate", "train")
 
 
 def add_arguments(p):
     p.add_argument("area", nargs="?", default="all", choices=AREAS + ("all",))
-    p.add_argument("--repeat", type=int, default=7, help="timed runs per figure (median reported)")
+    p.add_argument(
+        "--repeat",
+        type=whole("--repeat", 1, 1000),
+        default=7,
+        help="timed runs per figure (median reported; 1..1000)",
+    )
 
 
 def run(args) -> dict:

@@ -16,28 +16,81 @@ import os
 import sys
 from pathlib import Path
 
+from gnochi_core.cli.argtypes import OneLineParser, whole
+
 log = logging.getLogger(__name__)
 
 _ADDON_MODULE = "gnochi_copilot"
 
 
+#: Blender's last frame number (MAXFRAME): no scene frame lies beyond it.
+MAX_FRAME = 1_048_574
+#: Largest --samples of the batch (candidates sampled at the first frame).
+MAX_SAMPLES = 1000
+#: Largest --smooth K (a window of 2K + 1 frames).
+MAX_SMOOTH = 1000
+
+# Magic bytes a .blend starts with: plain, zstd-compressed (Blender 3.0+), gzip (older).
+_BLEND_MAGIC = (b"BLENDER", b"\x28\xb5\x2f\xfd", b"\x1f\x8b")
+
+
 def parse_frames(text: str) -> tuple[int, int]:
-    """'A-B' (inclusive) or 'A' -> (first, last); a ValueError naming the fix otherwise."""
+    """'A-B' (inclusive) or 'A' -> (first, last), frames in [0, MAX_FRAME]; a ValueError naming
+    the fix otherwise."""
     s = str(text).strip()
     parts = s.split("-", 1) if not s.startswith("-") else None
+    shown = repr(s if len(s) <= 40 else s[:37] + "...")
     try:
-        if parts is None:
+        if parts is None or any(len(p.strip()) > 30 for p in parts):
             raise ValueError
         first = int(parts[0])
         last = int(parts[1]) if len(parts) == 2 else first
     except ValueError:
         raise ValueError(
-            f"--frames {text!r}: expected A-B (inclusive, e.g. 1-10) or one frame A, "
-            "with frames >= 0"
+            f"--frames {shown}: expected A-B (inclusive, e.g. 1-10) or one frame A, "
+            f"with frames from 0 to {MAX_FRAME:,}"
         ) from None
     if last < first:
-        raise ValueError(f"--frames {text!r}: the last frame is before the first")
+        raise ValueError(f"--frames {shown}: the last frame is before the first")
+    if first < 0 or last > MAX_FRAME:
+        raise ValueError(
+            f"--frames {shown}: Blender's frames run from 0 to {MAX_FRAME:,}; give a range "
+            "inside them"
+        )
     return first, last
+
+
+def check_blend(blend: Path) -> Path:
+    """The --blend input as a readable .blend file: FileNotFoundError / ValueError naming the
+    flag, the file and the fix (checked without Blender)."""
+    from gnochi_core.util.files import check_input_file
+
+    blend = Path(blend).expanduser()
+    if not blend.exists():
+        raise FileNotFoundError(f"--blend {blend}: no such file")
+    check_input_file(blend, "--blend file")
+    if blend.suffix.lower() != ".blend":
+        raise ValueError(f"--blend must be a .blend file, got {blend}")
+    with open(blend, "rb") as f:
+        head = f.read(8)
+    if not head.startswith(_BLEND_MAGIC):
+        raise ValueError(
+            f"--blend {blend}: not a .blend file (it does not start with Blender's file "
+            f"header{'; the file is empty' if not head else ''}); give a file saved by Blender"
+        )
+    return blend
+
+
+def blender_error(flag: str, path, e: RuntimeError, action: str = "read") -> ValueError:
+    """One line for bpy's RuntimeError on a file (its first line says why)."""
+    why = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+    why = why.rsplit(": ", 1)[-1].strip() or type(e).__name__  # the reason, after the paths
+    fix = (
+        "the file may be truncated or damaged: save it again from Blender"
+        if action == "read"
+        else "choose a folder you can write"
+    )
+    return ValueError(f"{flag} {path}: Blender could not {action} it ({why[:120]}); {fix}")
 
 
 def add_batch_arguments(p: argparse.ArgumentParser) -> None:
@@ -55,10 +108,20 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
         metavar="G",
         help="the new .blend to write (never the input)",
     )
-    p.add_argument("--samples", type=int, default=1, help="candidates sampled at the first frame")
-    p.add_argument("--seed", type=int, default=0, help="seed of the latent samples")
     p.add_argument(
-        "--candidate", type=int, default=0, help="which candidate's z is kept for the whole range"
+        "--samples",
+        type=whole("--samples", 1, MAX_SAMPLES),
+        default=1,
+        help="candidates sampled at the first frame",
+    )
+    p.add_argument(
+        "--seed", type=whole("--seed", 0, 2**63 - 1), default=0, help="seed of the latent samples"
+    )
+    p.add_argument(
+        "--candidate",
+        type=whole("--candidate", 0, MAX_SAMPLES - 1),
+        default=0,
+        help="which candidate's z is kept for the whole range",
     )
     p.add_argument(
         "--reaction",
@@ -67,7 +130,7 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--smooth",
-        type=int,
+        type=whole("--smooth", 0, MAX_SMOOTH),
         default=0,
         metavar="K",
         help="average the reaction over 2K+1 frames (0: off)",
@@ -79,7 +142,7 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
 
 def batch_parser(prog: str = "gnochi blender batch") -> argparse.ArgumentParser:
     """The batch's own parser (the shipped script's)."""
-    p = argparse.ArgumentParser(prog=prog, description="key a GNOCHI reaction over a frame range")
+    p = OneLineParser(prog=prog, description="key a GNOCHI reaction over a frame range")
     add_batch_arguments(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     return p
@@ -158,12 +221,39 @@ def _blender_stdout_to_stderr():
         os.close(saved)
 
 
+@contextlib.contextmanager
+def _c_output_kept_on_success():
+    """Hold what Blender prints (C-level stdout and stderr) while it runs; pass it on to
+    stderr when the block succeeds, drop it when it raises (the error line says why)."""
+    import tempfile
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _flush_c_stdio()
+    saved = os.dup(1), os.dup(2)
+    ok = False
+    with tempfile.TemporaryFile() as held:
+        try:
+            os.dup2(held.fileno(), 1)
+            os.dup2(held.fileno(), 2)
+            yield
+            ok = True
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            _flush_c_stdio()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            if ok:
+                held.seek(0)
+                sys.stderr.write(held.read().decode("utf-8", "replace"))
+                sys.stderr.flush()
+
+
 def _run_batch(args) -> dict:
-    blend = Path(args.blend).expanduser()
-    if not blend.is_file():
-        raise FileNotFoundError(f"--blend {blend}: no such file")
-    if blend.suffix.lower() != ".blend":
-        raise ValueError(f"--blend must be a .blend file, got {blend}")
+    blend = check_blend(args.blend)
     parse_frames(args.frames)  # fail before loading Blender
     try:
         import bpy
@@ -175,7 +265,11 @@ def _run_batch(args) -> dict:
     from importlib import import_module
 
     with _blender_stdout_to_stderr():
-        bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False)
+        with _c_output_kept_on_success():
+            try:
+                bpy.ops.wm.open_mainfile(filepath=str(blend.resolve()), load_ui=False)
+            except RuntimeError as e:
+                raise blender_error("--blend", blend, e) from None
         addon = load_addon()
         batch = import_module(f"{_ADDON_MODULE}.batch")
         return batch.run(args, addon.bridge)

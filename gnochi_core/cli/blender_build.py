@@ -105,6 +105,32 @@ def _copy_sources(root: Path, dst: Path) -> None:
     shutil.copytree(root / "gnochi_core", dst / "gnochi_core", ignore=ignore)
 
 
+def _check_setuptools(root: Path) -> None:
+    """ValueError (one line) when this environment's setuptools is older than the
+    ``setuptools>=N`` that pyproject.toml's build-system requires (the build runs without
+    isolation, so it uses this one)."""
+    import re
+    import tomllib
+    from importlib.metadata import PackageNotFoundError, version
+
+    requires = tomllib.loads((root / "pyproject.toml").read_text())["build-system"]["requires"]
+    need = next((m for r in requires if (m := re.fullmatch(r"setuptools>=([\d.]+)", r))), None)
+    try:
+        have = version("setuptools")
+    except PackageNotFoundError:
+        have = None
+
+    def key(v: str) -> tuple[int, ...]:
+        return tuple(int(x) for x in re.findall(r"\d+", v)[:3])
+
+    if have is None or (need is not None and key(have) < key(need.group(1))):
+        want = f"setuptools>={need.group(1)}" if need else "setuptools"
+        raise ValueError(
+            f"building the extension needs {want} in this environment (found "
+            f"{have or 'none'}): {sys.executable} -m pip install -U '{want}'"
+        )
+
+
 def build_wheel(out_dir: str | Path, root: Path | None = None) -> Path:
     """Build gnochi's pure-Python wheel into `out_dir` from a temp copy of the sources.
 
@@ -112,6 +138,7 @@ def build_wheel(out_dir: str | Path, root: Path | None = None) -> Path:
     environment, so nothing is downloaded and the checkout is left untouched.
     """
     root = source_root() if root is None else root
+    _check_setuptools(root)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="gnochi_wheel_") as tmp:

@@ -20,6 +20,7 @@ def add_arguments(p):
         help="'open' (default), 'smpl' (GNOCHI_SMPL_PATH) or a body .npz/.pkl",
     )
     p.add_argument("--renderer", default="auto", choices=("auto", "numpy", "blender"))
+    p.add_argument("--overwrite", action="store_true", help="replace existing --out / --png files")
 
 
 def run(args) -> dict:
@@ -30,11 +31,16 @@ def run(args) -> dict:
     from gnochi_core.io.examples import resolve_pose
     from gnochi_core.render import GREY, render_png
     from gnochi_core.render.glb import write_glb
+    from gnochi_core.util.outputs import check_output_file
 
     if args.out is None and args.png is None:
         raise ValueError("nothing to write: give --out X.glb and/or --png X.png")
     if args.out is not None and args.out.suffix.lower() != ".glb":
         raise ValueError(f"--out must end in .glb, got {args.out}")
+    inputs = [Path(args.pose), Path(args.body)]  # names that are no file clash with nothing
+    for flag, path in (("--out", args.out), ("--png", args.png)):
+        if path is not None:
+            check_output_file(path, flag=flag, overwrite=args.overwrite, inputs=inputs)
     pose = resolve_pose(args.pose)
     body = Body(load_body_data(args.body))
     out = body.forward(pose.axis_angle, pose.transl)

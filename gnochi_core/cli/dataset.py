@@ -11,9 +11,18 @@ import logging
 import os
 from pathlib import Path
 
+from gnochi_core.cli.argtypes import require_extra, whole
 from gnochi_core.cli.main import add_json_flag
 
 log = logging.getLogger(__name__)
+
+#: What a build imports beyond numpy (the [train] extra): the synthesizer and the prior
+#: projection (torch), the exact checks (libigl, scipy), the progress bar (tqdm).
+BUILD_MODULES = ("torch", "scipy", "igl", "tqdm")
+#: Largest --workers (processes or Ray CPUs).
+MAX_WORKERS = 4096
+#: Largest --variants per base pair (the paper uses 10).
+MAX_VARIANTS = 1000
 
 #: Printed after Ctrl-C (`cli.main`): finished shards are kept.
 INTERRUPT_NOTE = (
@@ -35,7 +44,7 @@ def add_arguments(p):
     b.add_argument("--out", type=Path, required=True, help="dataset folder")
     b.add_argument(
         "--workers",
-        type=int,
+        type=whole("--workers", 0, MAX_WORKERS),
         default=os.cpu_count() or 1,
         help="worker processes / Ray CPUs (default: all cores; 0 = this process)",
     )
@@ -45,8 +54,14 @@ def add_arguments(p):
         choices=("local", "ray"),
         help="local process pool (default) or a Ray cluster (pip install 'gnochi[ray]')",
     )
-    b.add_argument("--seed", type=int, help="build seed (default: the preset's, 0)")
-    b.add_argument("--variants", type=int, help="augmented variants per base pair (paper: 10)")
+    b.add_argument(
+        "--seed", type=whole("--seed", 0, 2**63 - 1), help="build seed (default: the preset's, 0)"
+    )
+    b.add_argument(
+        "--variants",
+        type=whole("--variants", 0, MAX_VARIANTS),
+        help="augmented variants per base pair (paper: 10)",
+    )
     b.add_argument(
         "--projection",
         choices=("auto", "prior", "limits", "none"),
@@ -73,7 +88,9 @@ def add_arguments(p):
     w = sub.add_parser("show", help="picture one pair: A purple (conditioning), B green (reaction)")
     add_json_flag(w)
     w.add_argument("folder", type=Path)
-    w.add_argument("--index", type=int, required=True, help="pair index in the dataset")
+    w.add_argument(
+        "--index", type=whole("--index", 0), required=True, help="pair index in the dataset"
+    )
     w.add_argument("--png", type=Path, required=True, help="write the picture here (.png)")
     w.add_argument("--glb", type=Path, help="also write both meshes here (.glb)")
     w.add_argument("--renderer", default="auto", choices=("auto", "numpy", "blender"))
@@ -84,6 +101,7 @@ def run(args) -> dict:
 
 
 def _build(args) -> dict:
+    require_extra(BUILD_MODULES, "gnochi dataset build")
     from gnochi_core.dataset.build import build_dataset
     from gnochi_core.dataset.presets import get_preset
 

@@ -1,8 +1,11 @@
 """`gnochi generate --pose P --samples N --seed S --out O [--no-fix] [--refine]`.
 
 Writes into O: sample_NNN.json (R's world pose, gnochi-pose/1), sample_NNN.glb (C purple + R
-green), sheet.png (all samples), summary.json (the --json object). Existing files in O are
-never overwritten unless --overwrite is given.
+green), sheet.png (all samples), summary.json (the --json object). O must be new, empty or
+an earlier `gnochi generate` output; an earlier output is replaced only with --overwrite, and
+then its files this run does not write (samples beyond the new count, frame folders, the
+sheet) are removed. A folder holding anything else is refused (`gnochi_core.util.outputs`).
+Everything is checked before the first file is written.
 
 P may be a single-performer BVH take (``--pose take.bvh --frame N`` or ``--frames A-B``,
 0-based; a one-frame take needs neither): each chosen frame is imported as
@@ -13,11 +16,19 @@ O/summary.json lists the frames. Every frame uses the same seed, so the same lat
 
 from __future__ import annotations
 
+import json
 import logging
+import re
 import time
 from pathlib import Path
 
+from gnochi_core.cli.argtypes import whole
+
 log = logging.getLogger(__name__)
+
+#: Upper bound of --samples: `gnochi_core.copilot.copilot.MAX_SAMPLES` (kept equal by a test;
+#: importing the copilot here would slow every `gnochi` start).
+MAX_SAMPLES = 1000
 
 
 def add_arguments(p):
@@ -28,15 +39,23 @@ def add_arguments(p):
     )
     which = p.add_mutually_exclusive_group()
     which.add_argument(
-        "--frame", type=int, default=None, help="the frame of a .bvh --pose (0-based)"
+        "--frame",
+        type=int,  # checked against the take, so the message gives its frame range
+        default=None,
+        help="the frame of a .bvh --pose (0-based)",
     )
     which.add_argument(
         "--frames",
         default=None,
         help="frames A-B (inclusive, 0-based) of a .bvh --pose, one folder each",
     )
-    p.add_argument("--samples", type=int, default=8, help="number of reactions (1..1000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--samples",
+        type=whole("--samples", 1, MAX_SAMPLES),
+        default=8,
+        help=f"number of reactions (1..{MAX_SAMPLES})",
+    )
+    p.add_argument("--seed", type=whole("--seed", 0, 4294967295), default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-fix", dest="fix", action="store_false", help="skip CapFix")
     p.add_argument("--refine", action="store_true", help="exact SDF refine of R (C held fixed)")
@@ -73,14 +92,53 @@ def pair_metrics(body, pose_c, pose_r, mode: str, estimate: dict | None = None) 
     return dict(estimate) | {"metrics": "estimate"}
 
 
-def prepare_out(out: Path, names: list[str], overwrite: bool) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    clash = [n for n in names if (out / n).exists()]
-    if clash and not overwrite:
-        raise FileExistsError(
-            f"{out} already holds {clash[0]} (and {len(clash) - 1} more); "
-            "choose another --out or pass --overwrite"
+_SAMPLE = r"sample_\d{3,}\.(?:json|glb)|sheet\.png|summary\.json"
+_OWN = re.compile(
+    rf"^(?:{_SAMPLE}|frame_\d{{4,}}/(?:{_SAMPLE}|conditioning\.json)|frame_\d{{4,}}/)$"
+)
+
+
+def _is_summary(path: Path) -> bool:
+    """Whether `path` reads as a `gnochi generate` summary.json."""
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    return isinstance(obj, dict) and "seed" in obj and ("samples" in obj or "frames" in obj)
+
+
+def plan_generate_out(args, inputs=()):
+    """Check --out before anything is generated (`gnochi_core.util.outputs`)."""
+    from gnochi_core.util.outputs import plan_output_folder
+
+    out = Path(args.out)
+    summary = out / "summary.json"
+    return plan_output_folder(
+        out,
+        flag="--out",
+        verb="generate",
+        overwrite=args.overwrite,
+        owns=lambda rel: bool(_OWN.match(rel)) and (rel != "summary.json" or _is_summary(summary)),
+        record="summary.json",
+        inputs=inputs,
+    )
+
+
+def check_samples(n: int) -> None:
+    if not 1 <= n <= MAX_SAMPLES:
+        raise ValueError(
+            f"--samples must be 1..{MAX_SAMPLES}, got {n}; for more, run again with another --seed"
         )
+
+
+def pose_inputs(args) -> list[Path]:
+    """The files this run reads (--pose, --body, the weights): no output may replace them."""
+    files = [Path(args.pose)]
+    if args.body not in (None, "open", "smpl"):
+        files.append(Path(args.body))
+    if args.weights:
+        files += sorted(Path(args.weights).glob("*.npz"))
+    return files
 
 
 def _sample_names(n: int, png: bool) -> list[str]:
@@ -93,6 +151,7 @@ def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict]
     from gnochi_core.io.posefile import write_pose
     from gnochi_core.render import GREEN, PURPLE
     from gnochi_core.render.glb import write_glb
+    from gnochi_core.util.progress import Progress
 
     oc = cp.body.forward(pose_c.axis_angle, pose_c.transl)
     mesh_c = {
@@ -102,6 +161,7 @@ def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict]
         "name": "conditioning",
     }
     samples, scenes, labels = [], [], []
+    bar = Progress(len(reactions), "gnochi generate: measured and wrote", unit="reactions")
     for r in reactions:
         vr = cp.body.forward(r.pose.axis_angle, r.pose.transl).vertices
         mesh_r = {"vertices": vr, "faces": cp.body.faces, "color": GREEN, "name": "reaction"}
@@ -118,6 +178,8 @@ def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict]
         write_glb(out / f"sample_{r.index:03d}.glb", [mesh_c, mesh_r])
         scenes.append([mesh_c, mesh_r])
         labels.append(f"#{r.index} {m['inter_cm3']:.0f}cm3 {100 * m['min_distance_m']:.1f}cm")
+        bar.update()
+    bar.close()
     png = None
     if args.png:
         from gnochi_core.render.grid import render_grid
@@ -141,6 +203,8 @@ def run(args) -> dict:
     from gnochi_core.io.examples import resolve_pose
     from gnochi_core.util.files import atomic_write_json
 
+    check_samples(args.samples)
+    plan = plan_generate_out(args, pose_inputs(args))
     pose_c = resolve_pose(args.pose)
     t0 = time.perf_counter()
     cp = Copilot.from_files(body=args.body, weights=args.weights)
@@ -148,7 +212,7 @@ def run(args) -> dict:
         pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine
     )
     seconds = time.perf_counter() - t0
-    prepare_out(args.out, _sample_names(len(reactions), args.png), args.overwrite)
+    plan.prepare(_sample_names(len(reactions), args.png))
     samples, png = _write_reactions(cp, pose_c, reactions, args, args.out)
     result = {
         "pose": str(args.pose),
@@ -190,30 +254,22 @@ def _run_bvh(args) -> dict:
     from gnochi_core.io.bvh_pose import import_bvh_poses, load_take
     from gnochi_core.io.posefile import write_pose
     from gnochi_core.util.files import atomic_write_json
+    from gnochi_core.util.progress import Progress
 
     path = Path(args.pose)
     check_bvh_path(path, "--pose")
     bvh = load_take(path)
     idx, _ = _bvh_frames(args, path, bvh.num_frames)
-    if not 1 <= args.samples <= 1000:
-        raise ValueError(f"--samples must be 1..1000, got {args.samples}")
+    check_samples(args.samples)
     folders = [f"frame_{int(f):04d}" for f in idx]
     names = _sample_names(args.samples, args.png) + ["conditioning.json"]
-    for folder in folders:  # refuse before anything is written
-        clash = [n for n in names if (args.out / folder / n).exists()]
-        if clash and not args.overwrite:
-            raise FileExistsError(
-                f"{args.out / folder} already holds {clash[0]}; choose another "
-                "--out or pass --overwrite"
-            )
-    if (args.out / "summary.json").exists() and not args.overwrite:
-        raise FileExistsError(
-            f"{args.out} already holds summary.json; choose another --out or pass --overwrite"
-        )
+    plan = plan_generate_out(args, pose_inputs(args))  # refuse before anything is written
     t0 = time.perf_counter()
     cp = Copilot.from_files(body=args.body, weights=args.weights)
     poses, info = import_bvh_poses(path, cp.body, frames=idx, bvh=bvh)
+    plan.prepare([f"{d}/{n}" for d in folders for n in names] + ["summary.json"])
     frames = []
+    bar = Progress(len(idx), f"gnochi generate: {path.name}", unit="frames")
     for f, folder, pose_c in zip(idx, folders, poses):
         out = args.out / folder
         out.mkdir(parents=True, exist_ok=True)
@@ -238,6 +294,8 @@ def _run_bvh(args) -> dict:
             one["png"] = png
         atomic_write_json(out / "summary.json", one)
         frames.append(one)
+        bar.update()
+    bar.close()
     result = {
         "pose": str(args.pose),
         "bvh": {

@@ -3,9 +3,9 @@
 Each verb lives in its own module `gnochi_core.cli.<verb>` exposing `add_arguments(parser)` and
 `run(args) -> dict`. `--json` prints the returned dict as one JSON object on stdout; logs and
 progress go to stderr. User errors (bad values, missing or unreadable files, damaged archives,
-refused pickles, inputs too deep or too large) print one line naming the file, the problem and
-the fix, and exit 2; `-v` adds the traceback. Ctrl-C exits 130 with one line (a verb may add
-how to resume: its INTERRUPT_NOTE).
+refused pickles, inputs too deep or too large, an optional extra this install lacks) print one
+line naming the file, the problem and the fix, and exit 2; `-v` adds the traceback. Ctrl-C
+exits 130 with one line (a verb may add how to resume: its INTERRUPT_NOTE).
 """
 
 from __future__ import annotations
@@ -44,7 +44,9 @@ def add_json_flag(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="gnochi", description="GNOCHI pose copilot")
+    from gnochi_core.cli.argtypes import OneLineParser
+
+    ap = OneLineParser(prog="gnochi", description="GNOCHI pose copilot")
     ap.add_argument("-v", "--verbose", action="store_true", help="debug logging on stderr")
     sub = ap.add_subparsers(dest="verb", required=True, metavar="VERB")
     for verb, (mod, help_) in VERBS.items():
@@ -110,7 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     import pickle
     import zipfile
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # argparse printed its one-line error (or the help)
+        return e.code if isinstance(e.code, int) else 2
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(message)s",
@@ -123,12 +128,19 @@ def main(argv: list[str] | None = None) -> int:
         note = getattr(module, "INTERRUPT_NOTE", "")
         print(f"gnochi {args.verb}: interrupted{'; ' + note if note else ''}", file=sys.stderr)
         return 130
-    except (*USER_ERRORS, zipfile.BadZipFile, pickle.UnpicklingError) as e:
+    except (*USER_ERRORS, zipfile.BadZipFile, pickle.UnpicklingError, ModuleNotFoundError) as e:
+        line = describe_error(e)
+        if isinstance(e, ModuleNotFoundError):
+            from gnochi_core.cli.argtypes import missing_extra
+
+            line = missing_extra(e, args.verb)
+            if line is None:  # not an optional extra: a bug, shown with its traceback
+                raise
         if args.verbose:
             import traceback
 
             traceback.print_exc()
-        print(f"gnochi {args.verb}: error: {describe_error(e)}", file=sys.stderr)
+        print(f"gnochi {args.verb}: error: {line}", file=sys.stderr)
         return 2
     if args.json:
         json.dump(result, sys.stdout, default=_jsonable)

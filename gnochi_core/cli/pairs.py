@@ -16,19 +16,27 @@ from pathlib import Path
 
 import numpy as np
 
+from gnochi_core.cli.argtypes import whole
 from gnochi_core.cli.main import add_json_flag
 
 log = logging.getLogger(__name__)
+
+_OVERWRITE_HELP = (
+    "replace an earlier pairs folder in --out (its stale pair files are removed); a folder "
+    "holding anything else is never touched"
+)
 
 
 def add_arguments(p):
     sub = p.add_subparsers(dest="pairs_verb", required=True, metavar="SUBVERB")
     s = sub.add_parser("synth", help="procedural base pairs (archetypes)")
     s.add_argument("--archetype", default="all", help="an archetype name, a comma list, or 'all'")
-    s.add_argument("--n", type=int, default=8, help="pairs per archetype")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--n", type=whole("--n", 1, 100_000), default=8, help="pairs per archetype")
+    s.add_argument("--seed", type=whole("--seed", 0, 4294967295), default=0)
     s.add_argument("--out", type=Path, required=True, help="output folder")
-    s.add_argument("--batch", type=int, default=32, help="samples optimized together")
+    s.add_argument(
+        "--batch", type=whole("--batch", 1, 4096), default=32, help="samples optimized together"
+    )
     s.add_argument(
         "--no-resolve",
         action="store_true",
@@ -37,6 +45,7 @@ def add_arguments(p):
         "check",
     )
     s.add_argument("--body", default="open", help="'open', 'smpl' or a body file")
+    s.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     add_json_flag(s)
     s.set_defaults(_pairs=_run_synth)
 
@@ -44,11 +53,19 @@ def add_arguments(p):
     b.add_argument("bvh_a", type=Path, help="person a's BVH file")
     b.add_argument("bvh_b", type=Path, help="person b's BVH file (same take)")
     b.add_argument("--out", type=Path, required=True, help="output folder")
-    b.add_argument("--subsample", type=int, default=None, help="frame stride")
-    b.add_argument("--max-pairs", type=int, default=None)
+    b.add_argument(
+        "--subsample", type=whole("--subsample", 1), default=None, help="frame stride (>= 1)"
+    )
+    b.add_argument(
+        "--max-pairs",
+        type=whole("--max-pairs", 1),
+        default=None,
+        help="keep at most this many pairs (>= 1)",
+    )
     b.add_argument("--scale", default=None, help="metres per BVH unit, or 'auto'")
     b.add_argument("--up", default=None, choices=("y", "z"))
     b.add_argument("--body", default="open")
+    b.add_argument("--overwrite", action="store_true", help=_OVERWRITE_HELP)
     add_json_flag(b)
     b.set_defaults(_pairs=_run_import_bvh)
 
@@ -57,13 +74,14 @@ def add_arguments(p):
     v.add_argument("--png", type=Path, required=True)
     v.add_argument(
         "--per-archetype",
-        type=int,
+        type=whole("--per-archetype", 0, 10_000),
         default=3,
         help="at most this many pairs per archetype (0 = all)",
     )
-    v.add_argument("--ncols", type=int, default=6)
+    v.add_argument("--ncols", type=whole("--ncols", 1, 64), default=6)
     v.add_argument("--cell", default="300x340", help="cell size WxH in pixels")
     v.add_argument("--body", default="open")
+    v.add_argument("--overwrite", action="store_true", help="replace an existing --png")
     add_json_flag(v)
     v.set_defaults(_pairs=_run_show)
 
@@ -73,14 +91,9 @@ def run(args) -> dict:
 
 
 # ----------------------------------------------------------------------------- synth
-def _write_pairs_dir(folder: Path, pairs, manifest: dict) -> dict:
-    from gnochi_core.io.pairs_folder import write_pairs_dir
-
-    return write_pairs_dir(folder, pairs, manifest)
-
-
 def _run_synth(args) -> dict:
     from gnochi_core.body.registry import load_body_data
+    from gnochi_core.io.pairs_folder import plan_pairs_dir, write_pairs_dir
     from gnochi_core.synth import synthesizer as synth
 
     names = (
@@ -92,6 +105,9 @@ def _run_synth(args) -> dict:
         synth.get_archetype(n)  # a clear error for unknown names
     if args.n < 1:
         raise ValueError(f"--n must be >= 1, got {args.n}")
+    plan = plan_pairs_dir(
+        args.out, overwrite=args.overwrite, inputs=_body_inputs(args.body), verb="pairs synth"
+    )
     body = load_body_data(args.body)
     resolve = None if args.no_resolve else synth.default_resolver()
     t0 = time.perf_counter()
@@ -127,7 +143,7 @@ def _run_synth(args) -> dict:
         "pairs_per_min": round(60.0 * len(pairs) / max(seconds, 1e-9), 2),
         "groups": sorted({p.meta["group"] for p in pairs}),
     }
-    written = _write_pairs_dir(args.out, pairs, manifest)
+    written = write_pairs_dir(args.out, pairs, manifest, plan=plan)
     attempts = sum(r["attempts"] for r in per.values())
     return {
         "out": str(args.out),
@@ -141,8 +157,15 @@ def _run_synth(args) -> dict:
     }
 
 
+def _body_inputs(spec) -> list[Path]:
+    """The body file a --body value names, as an input no output may replace."""
+    return [Path(spec)] if spec not in (None, "open", "smpl") else []
+
+
 # ----------------------------------------------------------------------------- bvh
 def _run_import_bvh(args) -> dict:
+    from gnochi_core.cli.pose import parse_scale
+
     try:
         from gnochi_core.dataset import bvh_pairs
     except ModuleNotFoundError as e:
@@ -154,22 +177,24 @@ def _run_import_bvh(args) -> dict:
     for p in (args.bvh_a, args.bvh_b):
         if not p.is_file():
             raise FileNotFoundError(f"BVH file not found: {p}")
+    bvh_pairs.check_two_files(args.bvh_a, args.bvh_b)
+    if args.max_pairs is not None and args.max_pairs < 1:
+        raise ValueError(
+            f"--max-pairs must be >= 1, got {args.max_pairs}; leave it out to keep every "
+            "frame in contact"
+        )
+    if args.subsample is not None and args.subsample < 1:
+        raise ValueError(f"--subsample must be a frame stride >= 1, got {args.subsample}")
     kw = {
         "subsample": args.subsample,
         "max_pairs": args.max_pairs,
         "up": args.up,
-        "scale": None
-        if args.scale is None
-        else (args.scale if args.scale == "auto" else float(args.scale)),
+        "scale": None if args.scale is None else parse_scale(args.scale),
     }
     kw = {k: v for k, v in kw.items() if v is not None}
-    if hasattr(bvh_pairs, "import_bvh_pair_to_dir"):
-        manifest = bvh_pairs.import_bvh_pair_to_dir(
-            args.bvh_a, args.bvh_b, args.out, args.body, **kw
-        )
-    else:
-        pairs = bvh_pairs.import_bvh_pair(args.bvh_a, args.bvh_b, args.body, **kw)
-        manifest = _write_pairs_dir(args.out, pairs, {"source": "bvh"})
+    manifest = bvh_pairs.import_bvh_pair_to_dir(
+        args.bvh_a, args.bvh_b, args.out, args.body, overwrite=args.overwrite, **kw
+    )
     return {
         "out": str(args.out),
         "pairs": int(manifest.get("count", 0)),
@@ -261,8 +286,11 @@ def _run_show(args) -> dict:
     from gnochi_core.body.registry import load_body_data
     from gnochi_core.io.pairs_folder import read_pairs_dir
     from gnochi_core.render import write_png
+    from gnochi_core.util.outputs import check_output_file
 
     pairs, manifest = read_pairs_dir(args.dir)
+    inputs = [args.dir / "manifest.json", *(args.dir / f for f in manifest["files"])]
+    check_output_file(args.png, flag="--png", overwrite=args.overwrite, inputs=inputs)
     if not pairs:
         raise ValueError(f"{args.dir} holds no pairs")
     try:

@@ -11,9 +11,11 @@ Existing files are never replaced without --overwrite; every write is atomic.
 from __future__ import annotations
 
 import logging
+import os
 import re
 from pathlib import Path
 
+from gnochi_core.cli.argtypes import scale as scale_type
 from gnochi_core.cli.main import add_json_flag
 
 log = logging.getLogger(__name__)
@@ -39,7 +41,12 @@ def add_arguments(p):
         action="store_true",
         help="face +Z with the pelvis above the origin and the lowest vertex on y = 0",
     )
-    b.add_argument("--scale", default="auto", help="metres per BVH unit, or 'auto' (default)")
+    b.add_argument(
+        "--scale",
+        type=scale_type("--scale"),
+        default="auto",
+        help="metres per BVH unit, or 'auto' (default)",
+    )
     b.add_argument("--up", default="y", choices=("y", "z"), help="the file's up axis")
     b.add_argument("--body", default="open", help="'open' (default), 'smpl' or a body file")
     add_json_flag(b)
@@ -55,10 +62,21 @@ def parse_frame_range(text: str, flag: str = "--frames") -> list[int]:
     m = _RANGE.match(str(text))
     if not m:
         raise ValueError(
-            f"{flag} must be A-B (first and last frame, inclusive, 0-based) or N, got {text!r}"
+            f"{flag} must be A-B (first and last frame, inclusive, 0-based) or N, "
+            f"got {str(text)[:40]!r}"
         )
-    a = int(m.group(1))
-    b = a if m.group(2) is None else int(m.group(2))
+    from gnochi_core.io.bvh import MAX_FRAMES
+
+    def frame(digits: str) -> int:  # a number too long to parse is out of range anyway
+        return int(digits) if len(digits) <= 30 else MAX_FRAMES
+
+    a = frame(m.group(1))
+    b = a if m.group(2) is None else frame(m.group(2))
+    if max(a, b) >= MAX_FRAMES:
+        raise ValueError(
+            f"{flag} {text[:40]}: frames are numbered 0 to {MAX_FRAMES - 1:,} at most "
+            f"(a take holds at most {MAX_FRAMES:,} frames)"
+        )
     if b < a:
         raise ValueError(
             f"{flag} {text}: the last frame comes before the first; write A-B with A <= B"
@@ -67,25 +85,26 @@ def parse_frame_range(text: str, flag: str = "--frames") -> list[int]:
 
 
 def parse_scale(text):
-    if text == "auto":
+    """'auto' or a positive float (the parser's `--scale` type already checked a string)."""
+    if text == "auto" or isinstance(text, float):
         return text
+    import argparse
+
     try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not v > 0:
-        raise ValueError(
-            f"--scale must be a positive number of metres per BVH unit or 'auto', got {text!r}"
-        )
-    return v
+        return scale_type("--scale")(text)
+    except argparse.ArgumentTypeError as e:
+        raise ValueError(f"--scale: {e}") from None
 
 
 def check_bvh_path(path: Path, flag: str = "") -> None:
     """FileNotFoundError / ValueError for a missing file or one not named .bvh; `flag` (e.g.
     "--pose") starts the message."""
+    from gnochi_core.util.files import check_input_file
+
     where = f"{flag} {path}" if flag else str(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(f"{where}: BVH file not found")
+    check_input_file(path, f"{flag} BVH file" if flag else "BVH file")
     if path.suffix.lower() != ".bvh":
         raise ValueError(f"{where}: expected a .bvh file")
 
@@ -99,6 +118,7 @@ def _run_import_bvh(args) -> dict:
         select_frames,
     )
     from gnochi_core.io.posefile import write_pose
+    from gnochi_core.util.outputs import check_output_file
 
     check_bvh_path(args.bvh)
     scale = parse_scale(args.scale)
@@ -106,7 +126,11 @@ def _run_import_bvh(args) -> dict:
     frames = None if args.frames is None else parse_frame_range(args.frames)
     idx = select_frames(frames, bvh.num_frames, args.bvh, "--frames")
     names = [f"{n}.json" for n in frame_names(args.bvh.stem, idx, bvh.num_frames)]
-    clash = [n for n in names if (args.out / n).exists()]
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out {args.out} is a file, not a folder; choose a folder path")
+    for n in names:  # never an input, even with --overwrite (a link to the take)
+        check_output_file(args.out / n, flag="--out", overwrite=True, inputs=[args.bvh])
+    clash = [n for n in names if os.path.lexists(args.out / n)]
     if clash and not args.overwrite:
         raise FileExistsError(
             f"{args.out} already holds {clash[0]}"

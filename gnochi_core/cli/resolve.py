@@ -4,12 +4,18 @@ Reads a gnochi-pair/1 file (world coordinates), pushes the two bodies out of eac
 the penalty resolver, writes the resolved pair, and reports the exact check of the pair before
 and after: ``{"before": <check>, "after": <check>, "steps", "seconds", ...}`` where a check is
 ``{"inter_cm3", "iou", "min_distance_m", "contact", "self_inter_cm3"}``.
+
+Everything is checked before --out is written: the pair, the body, libigl where the exact
+check or SDF needs it, and --out itself (never the input pair, even with --overwrite; an
+existing file only with --overwrite).
 """
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
+
+from gnochi_core.cli.argtypes import whole
 
 log = logging.getLogger(__name__)
 
@@ -34,9 +40,37 @@ def add_arguments(p):
     )
     p.add_argument("--fixed", default="", choices=("", "a", "b"), help="hold this body still")
     p.add_argument(
-        "--max-steps", type=int, default=None, help="step limit (default: the resolver's)"
+        "--max-steps",
+        type=whole("--max-steps", 0, 100_000),
+        default=None,
+        help="step limit (default: the resolver's)",
     )
     p.add_argument("--no-check", action="store_true", help="skip the exact before/after checks")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+
+
+def _needs_igl(args, body) -> str | None:
+    """What needs libigl in this run (None: nothing)."""
+    if not args.no_check:
+        return "the exact before/after check"
+    if args.sdf == "exact":
+        return "--sdf exact"
+    if args.sdf == "auto":
+        from gnochi_core.collision.resolver.sdf import fast_available
+
+        if not fast_available(body):
+            return "--sdf auto on a body without numpy SDF grids (only the open body has them)"
+    return None
+
+
+def require_igl(what: str, hint: str = "") -> None:
+    """ValueError naming the extra that provides libigl, when it does not import."""
+    try:
+        import igl  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            f"{what} needs libigl, which is in the [train] extra: pip install 'gnochi[train]'{hint}"
+        ) from None
 
 
 def run(args) -> dict:
@@ -51,13 +85,19 @@ def run(args) -> dict:
         resolve_pair,
     )
     from gnochi_core.io.posefile import read_pair, write_pair
+    from gnochi_core.util.outputs import check_output_file
 
     if args.out.suffix.lower() not in (".json", ".npz"):
         raise ValueError(f"--out must end in .json or .npz, got {args.out}")
     if args.max_steps is not None and args.max_steps < 0:
         raise ValueError("--max-steps must be >= 0")
+    inputs = [args.pair] + ([Path(args.body)] if args.body not in (None, "open", "smpl") else [])
+    check_output_file(args.out, flag="--out", overwrite=args.overwrite, inputs=inputs)
     pair = read_pair(args.pair)
     body = Body(load_body_data(args.body or pair.body))
+    igl_use = _needs_igl(args, body)
+    if igl_use is not None:
+        require_igl(igl_use, "" if args.no_check else " (or pass --no-check to skip the check)")
     overrides = {"sdf": args.sdf}
     if args.max_steps is not None:
         overrides["max_steps"] = args.max_steps

@@ -4,12 +4,18 @@ Writes into the folder W: ``prior.npz``; ``cvae.npz`` (variant b, also the cVAE 
 ``cvae_a.npz`` or ``cvae_c.npz``; ``capfix.npz`` (variant d, on top of W/cvae.npz). Next to each:
 a resumable checkpoint ``*.ckpt.pt`` (``--resume``) and the loss curve ``*_loss.png``.
 Progress goes to stderr. Needs the ``[train]`` extra (torch).
+
+A stage's files in W are replaced only by ``--resume`` (continuing the run its checkpoint
+holds) or ``--overwrite`` (a new run over them); they are never one of the run's inputs.
 """
 
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
+
+from gnochi_core.cli.argtypes import number, whole
 
 log = logging.getLogger(__name__)
 
@@ -34,10 +40,23 @@ def add_arguments(p):
         "d trains b. capfix: d (the only one)",
     )
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.add_argument("--max-minutes", type=float, help="override the preset's time budget")
-    p.add_argument("--max-steps", type=int, help="override the preset's step budget")
-    p.add_argument("--seed", type=int, help="override the preset's seed")
-    p.add_argument("--threads", type=int, help="torch threads (default 2)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="train a new run over this stage's earlier files in --out",
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=number("--max-minutes", 0, 10_000, lo_open=True),
+        help="override the preset's time budget",
+    )
+    p.add_argument(
+        "--max-steps",
+        type=whole("--max-steps", 1, 100_000_000),
+        help="override the preset's step budget",
+    )
+    p.add_argument("--seed", type=whole("--seed", 0, 4294967295), help="override the preset's seed")
+    p.add_argument("--threads", type=whole("--threads", 1, 256), help="torch threads (default 2)")
     p.add_argument(
         "--kl-weight",
         type=float,
@@ -48,9 +67,51 @@ def add_arguments(p):
     p.add_argument("--prior", type=Path, help="capfix: the pose prior (default OUT/prior.npz)")
 
 
-def run(args) -> dict:
-    import os
+def stage_files(out: Path, name: str) -> list[Path]:
+    """A stage's files in the weights folder: weights, checkpoint, loss curve."""
+    return [out / f"{name}.npz", out / f"{name}.ckpt.pt", out / f"{name}_loss.png"]
 
+
+def check_stage_outputs(args, name: str, inputs) -> list[Path]:
+    """Refuse, before training, to replace a stage's earlier files without --resume (and its
+    checkpoint) or --overwrite, or to write over an input. Returns the files already there."""
+    from gnochi_core.util.outputs import check_output_file
+
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out {args.out} is a file, not a folder; give the weights folder")
+    files = stage_files(args.out, name)
+    for f in files:  # never an input, even with --overwrite
+        check_output_file(f, flag="--out", overwrite=True, inputs=inputs)
+    existing = [f for f in files if os.path.lexists(f)]
+    ckpt = files[1]
+    if existing and not (args.resume and ckpt.is_file()) and not args.overwrite:
+        resume = "pass --resume to continue its run, " if ckpt.is_file() else ""
+        raise FileExistsError(
+            f"--out {args.out} already holds {existing[0].name} from an earlier `gnochi train "
+            f"{args.stage}`; {resume}pass --overwrite to train a new one over it, or choose "
+            "another --out"
+        )
+    return existing
+
+
+def _inputs(args) -> list[Path]:
+    files = [args.data / "manifest.json", *sorted(Path(args.data).glob("shard-*.npz"))]
+    if args.stage == "capfix":
+        files += [args.cvae or args.out / "cvae.npz", args.prior or args.out / "prior.npz"]
+    if args.body not in (None, "open", "smpl"):
+        files.append(Path(args.body))
+    return files
+
+
+def _drop_stale_png(result: dict, existing: list[Path]) -> dict:
+    """An earlier loss curve the new run did not redraw (no matplotlib) would be stale."""
+    for f in existing:
+        if f.name.endswith("_loss.png") and result.get("loss_png") is None and f.exists():
+            f.unlink()
+    return result
+
+
+def run(args) -> dict:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see gnochi_core.models.train.common
     try:
         import torch  # noqa: F401
@@ -78,9 +139,10 @@ def run(args) -> dict:
             raise ValueError("the pose prior has no --variant")
         from gnochi_core.models.train.prior import train_prior
 
-        return train_prior(
-            args.data, args.out, preset("prior", args.preset, **overrides), args.resume, args.body
-        )
+        existing = check_stage_outputs(args, "prior", _inputs(args))
+        cfg = preset("prior", args.preset, **overrides)
+        result = train_prior(args.data, args.out, cfg, args.resume, args.body)
+        return _drop_stale_png(result, existing)
     if args.stage == "cvae":
         variant = args.variant or "b"
         if variant == "d":
@@ -93,12 +155,17 @@ def run(args) -> dict:
                 raise ValueError("--kl-weight must be >= 0")
             overrides["kl_weight"] = args.kl_weight
         cfg = preset("cvae", args.preset, variant=variant, **overrides)
-        return train_cvae(args.data, args.out, cfg, args.resume, args.body)
+        from gnochi_core.models.loader import variant_file
+
+        existing = check_stage_outputs(args, variant_file(variant)[:-4], _inputs(args))
+        result = train_cvae(args.data, args.out, cfg, args.resume, args.body)
+        return _drop_stale_png(result, existing)
     if args.variant not in (None, "d"):
         raise ValueError(f"CapFix is variant d only (b + CapFix), got --variant {args.variant}")
     from gnochi_core.models.train.capfix import train_capfix
 
-    return train_capfix(
+    existing = check_stage_outputs(args, "capfix", _inputs(args))
+    result = train_capfix(
         args.data,
         args.out,
         preset("capfix", args.preset, **overrides),
@@ -107,6 +174,7 @@ def run(args) -> dict:
         args.cvae,
         args.prior,
     )
+    return _drop_stale_png(result, existing)
 
 
 def format_text(r: dict) -> str:

@@ -40,7 +40,6 @@ dataset does not depend on the number of workers or the order they run in.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable
@@ -172,13 +171,10 @@ class NoiseTable:
 
 def load_noise_table(path: str | Path | None = None) -> NoiseTable:
     """The shipped table (None) or a user's ``gnochi-augment-noise/1`` JSON file."""
+    from gnochi_core.util.files import read_json
+
     path = NOISE_TABLE_PATH if path is None else Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"noise table not found: {path}")
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    obj = read_json(path, "noise table")
     return NoiseTable.from_dict(obj, source=str(path))
 
 

@@ -23,13 +23,17 @@ import numpy as np
 from gnochi_core.collision.metrics.check import CONTACT_M
 from gnochi_core.io.bvh import HUMAN_HEIGHT_M, estimate_height
 from gnochi_core.io.bvh_pose import as_body, bvh_rig, import_bvh, load_take, pose_body_name
-from gnochi_core.io.pairs_folder import write_pairs_dir
+from gnochi_core.io.pairs_folder import plan_pairs_dir, write_pairs_dir
 from gnochi_core.pose import Pair, Pose
 from gnochi_core.rig.retarget import Retargeter
+from gnochi_core.util.outputs import same_file
 
 __all__ = ["import_bvh", "import_bvh_pair", "import_bvh_pair_to_dir", "nearest_vertex_distance"]
 
 log = logging.getLogger(__name__)
+
+#: Takes whose differing frame counts were already logged in this process.
+_NOTED: set = set()
 
 
 def nearest_vertex_distance(
@@ -77,6 +81,32 @@ def _exact_check():
     return check_pair
 
 
+def check_two_files(path_a, path_b) -> None:
+    """ValueError when the two performers' files are one file (or byte-identical copies)."""
+    path_a, path_b = Path(path_a), Path(path_b)
+    same = same_file(path_a, path_b)
+    if not same and path_a.is_file() and path_b.is_file():
+        sa, sb = path_a.stat().st_size, path_b.stat().st_size
+        same = sa == sb and path_a.read_bytes() == path_b.read_bytes()
+    if same:
+        raise ValueError(
+            f"{path_a} and {path_b} are the same take: a pair needs the two performers' "
+            "files of one take (e.g. CMU 18_01.bvh and 19_01.bvh)"
+        )
+
+
+def _frames_note(path_a, path_b, bvh_a, bvh_b, fa, fb) -> str:
+    """One line on frame counts that differ: which frames of each file the pairs use."""
+    head = f"{path_a.name} has {bvh_a.num_frames} frames and {path_b.name} has {bvh_b.num_frames}"
+    if len(fa) == 0:
+        return f"{head}: no frame of {path_a.name} has a frame of {path_b.name} at its time"
+    return (
+        f"{head}: the pairs use {path_a.name} frames {fa[0]}-{fa[-1]} with "
+        f"{path_b.name} frames {fb[0]}-{fb[-1]} (nearest in time); the rest of the longer "
+        "take is not used"
+    )
+
+
 def _import(
     path_a,
     path_b,
@@ -97,9 +127,12 @@ def _import(
     batch,
 ):
     path_a, path_b = Path(path_a), Path(path_b)
-    body = as_body(body)
     if int(subsample) < 1:
         raise ValueError(f"subsample must be a frame stride >= 1, got {subsample}")
+    if max_pairs is not None and int(max_pairs) < 0:
+        raise ValueError(f"max_pairs must be >= 0 (0 keeps no pairs), got {max_pairs}")
+    check_two_files(path_a, path_b)
+    body = as_body(body)
     bvh_a, bvh_b = load_take(path_a), load_take(path_b)
     if scale == "auto":  # one scale for the shared world frame
         scale = HUMAN_HEIGHT_M / (0.5 * (estimate_height(bvh_a, up) + estimate_height(bvh_b, up)))
@@ -121,6 +154,9 @@ def _import(
     fb = np.rint(fa * bvh_a.frame_time / bvh_b.frame_time).astype(np.int64)
     ok = fb < bvh_b.num_frames
     fa, fb = fa[ok], fb[ok]
+    if bvh_a.num_frames != bvh_b.num_frames and (path_a, path_b) not in _NOTED:
+        _NOTED.add((path_a, path_b))  # once per take and process, not once per shard
+        log.warning("%s", _frames_note(path_a, path_b, bvh_a, bvh_b, fa, fb))
     if abs(bvh_a.frame_time - bvh_b.frame_time) > 1e-9:
         log.warning(
             "%s and %s have different frame times (%g s, %g s); matching frames by time",
@@ -142,7 +178,8 @@ def _import(
         )
     thr = None if contact_threshold is None else float(contact_threshold)
     pairs: list[Pair] = []
-    for i in range(0, len(fa), int(batch)):
+    limit = None if max_pairs is None else int(max_pairs)
+    for i in range(0, len(fa) if limit != 0 else 0, int(batch)):
         sa, sb = fa[i : i + batch], fb[i : i + batch]
         aa_a, t_a = r_a.to_smpl(W_a[sa])
         aa_b, t_b = r_b.to_smpl(W_b[sb])
@@ -172,9 +209,9 @@ def _import(
                     continue
                 meta["min_distance_m"] = float(d)
             pairs.append(Pair(pa, pb, name, meta))
-            if max_pairs is not None and len(pairs) >= int(max_pairs):
+            if limit is not None and len(pairs) >= limit:
                 break
-        if max_pairs is not None and len(pairs) >= int(max_pairs):
+        if limit is not None and len(pairs) >= limit:
             break
     stats = {
         "source": "bvh",
@@ -186,6 +223,10 @@ def _import(
         "frames": [bvh_a.num_frames, bvh_b.num_frames],
         "frame_time": [bvh_a.frame_time, bvh_b.frame_time],
         "candidates": int(len(fa)),
+        "frames_used": {
+            "a": [int(fa[0]), int(fa[-1])] if len(fa) else [],
+            "b": [int(fb[0]), int(fb[-1])] if len(fb) else [],
+        },
         "subsample": int(subsample),
         "start": int(start),
         "contact_threshold_m": thr,
@@ -223,7 +264,7 @@ def import_bvh_pair(
     None to detect. scale: metres per BVH unit or "auto" (one scale for both files). up: "y" or
     "z" (see `bvh_to_rig`). contact_threshold: metres, or None to keep every frame. subsample:
     frame stride over A's frames from `start` (B's frame is the one nearest in time).
-    max_pairs: stop after this many kept pairs. exact: "auto" (use the exact check when
+    max_pairs: stop after this many kept pairs (0: none). exact: "auto" (use the exact check when
     importable), True (require it) or False (vertex distance only). Each pair's meta holds
     {source: "bvh", take, group, frame, frame_b, time_s, files, min_distance_m}; `group` (the
     take by default) keeps a take's frames on one side of the train/test split.
@@ -248,13 +289,36 @@ def import_bvh_pair(
     )[0]
 
 
-def import_bvh_pair_to_dir(path_a, path_b, out_dir, body, **kwargs) -> dict:
+def import_bvh_pair_to_dir(
+    path_a, path_b, out_dir, body, *, overwrite: bool = False, **kwargs
+) -> dict:
     """`import_bvh_pair`, then `write_pairs_dir`; returns the manifest (what the CLI's
-    ``gnochi pairs import-bvh A B --out D`` prints with --json). Takes the same keywords."""
+    ``gnochi pairs import-bvh A B --out D`` prints with --json). Takes the same keywords.
+
+    out_dir is checked first (`plan_pairs_dir`: new, empty, or an earlier pairs folder, replaced
+    only with `overwrite`); a take that gives no pairs is a ValueError and writes nothing."""
+    check_two_files(path_a, path_b)
+    if kwargs.get("max_pairs") == 0:
+        raise ValueError("max_pairs=0 keeps no pairs: nothing to write")
+    plan = plan_pairs_dir(
+        out_dir, overwrite=overwrite, inputs=(path_a, path_b), verb="pairs import-bvh"
+    )
     pairs, stats = _import(path_a, path_b, body, **{**_DEFAULTS, **kwargs})
+    if not pairs:
+        thr = stats["contact_threshold_m"]
+        why = (
+            f"in none of the {stats['candidates']} frames compared (a stride of "
+            f"{stats['subsample']}) are the two performers within {thr:g} m"
+            if thr is not None and stats["candidates"]
+            else f"it has no frames to compare ({stats['candidates']} candidates)"
+        )
+        raise ValueError(
+            f"{Path(path_a).name} + {Path(path_b).name} gave no pairs: {why}; nothing was "
+            f"written to {out_dir}"
+        )
     stats["kept"] = len(pairs)
     stats["kept_frames"] = [p.meta["frame"] for p in pairs]
-    return write_pairs_dir(out_dir, pairs, stats)
+    return write_pairs_dir(out_dir, pairs, stats, plan=plan)
 
 
 _DEFAULTS = dict(

@@ -17,7 +17,10 @@ read it):
   unit, or "auto", which assumes a 1.7 m tall performer (cgspeed's CMU files come out near
   0.056 m per unit). Retargeting is unit-free, so the scale only sets `Rig.unit`'s meaning.
 
-Malformed files raise ValueError naming the line and what was expected there.
+Malformed files raise ValueError naming the line and what was expected there. Limits: a
+hierarchy nests at most `MAX_DEPTH` joints deep (the parser refuses deeper files instead of
+recursing), and a take holds at most `MAX_FRAMES` frames; a ``Frames:`` header is checked
+against both that cap and the motion lines the file holds before anything is allocated.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ import numpy as np
 from gnochi_core.rig.frames import BLENDER_TO_GNOCHI
 from gnochi_core.rig.skeleton import Rig
 from gnochi_core.util.arrays import check_array
+from gnochi_core.util.files import check_input_file
 
 __all__ = [
     "Bvh",
@@ -42,9 +46,15 @@ __all__ = [
     "matrix_to_euler",
     "estimate_height",
     "HUMAN_HEIGHT_M",
+    "MAX_DEPTH",
+    "MAX_FRAMES",
 ]
 
 HUMAN_HEIGHT_M = 1.7
+#: Deepest joint nesting the parser accepts (a human skeleton with fingers is ~20 deep).
+MAX_DEPTH = 256
+#: Most frames in one take: about 2.3 hours at 120 frames/s, over 9 hours at 30.
+MAX_FRAMES = 1_000_000
 _CHANNELS = {
     c.lower(): c
     for c in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
@@ -255,9 +265,9 @@ class _Tokens:
         try:
             v = float(tok)
         except ValueError:
-            self.fail(line, f"expected {what} (a number), found {tok!r}")
+            self.fail(line, f"expected {what} (a number), found {_short(tok)!r}")
         if not math.isfinite(v):
-            self.fail(line, f"{what} is {tok}")
+            self.fail(line, f"{what} is {_short(tok)}")
         return v
 
     def rest_of_line(self, line: int, what: str) -> str:
@@ -284,7 +294,13 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
     channels: list[tuple[str, ...]] = []
     end_sites: dict[int, list[float]] = {}
 
-    def joint_body(parent: int, kw_line: int):
+    def joint_body(parent: int, kw_line: int, depth: int = 1):
+        if depth > MAX_DEPTH:
+            tk.fail(
+                kw_line,
+                f"the hierarchy nests joints more than {MAX_DEPTH} deep; a BVH skeleton is "
+                "far shallower, so this file is damaged or not a motion capture take",
+            )
         name = tk.rest_of_line(kw_line, "a joint name after ROOT/JOINT")
         if name in names:
             tk.fail(kw_line, f"joint name {name!r} is used twice")
@@ -298,8 +314,12 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
         chans: tuple[str, ...] = ()
         if tok.upper() == "CHANNELS":
             n = tk.number(f"the channel count of joint {name!r}")
-            if n != int(n) or n < 0:
-                tk.fail(line, f"channel count must be a whole number, got {n}")
+            if n != int(n) or not 0 <= n <= len(_CHANNELS):
+                tk.fail(
+                    line,
+                    f"channel count must be a whole number from 0 to {len(_CHANNELS)}, "
+                    f"got {_short(str(n))}",
+                )
             cs = []
             for _ in range(int(n)):
                 c, cl = tk.next("a channel name")
@@ -318,7 +338,7 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
             if up == "}":
                 return
             if up == "JOINT":
-                joint_body(j, line)
+                joint_body(j, line, depth + 1)
             elif up == "END":
                 tk.keyword("Site")
                 tk.keyword("{")
@@ -360,12 +380,19 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
         return text_line[len(prefix) :].strip(), k
 
     value, ln = header("Frames:")
+    frames_ln = ln
     try:
         n_frames = int(value)
     except ValueError:
         tk.fail(ln, f"expected 'Frames: <whole number>', found {lines[ln - 1].strip()[:40]!r}")
     if n_frames < 0:
-        tk.fail(ln, f"negative frame count {n_frames}")
+        tk.fail(ln, f"negative frame count {_short(str(n_frames))}")
+    if n_frames > MAX_FRAMES:
+        tk.fail(
+            ln,
+            f"'Frames: {_short(str(n_frames))}' is more than the {MAX_FRAMES:,} frames a take "
+            "may hold; split the take into shorter ones",
+        )
     value, ln = header("Frame Time:")
     try:
         frame_time = float(value)
@@ -374,6 +401,13 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
     if not (frame_time > 0 and math.isfinite(frame_time)):
         tk.fail(ln, f"Frame Time must be a positive number of seconds, got {value}")
 
+    held = sum(1 for n in range(k, len(lines)) if lines[n].strip())
+    if n_frames > held:
+        tk.fail(
+            frames_ln,
+            f"'Frames: {n_frames}' declares {n_frames} frames, found {held} motion lines in "
+            "the file",
+        )
     motion = np.zeros((n_frames, n_ch))
     f = 0
     for n in range(k, len(lines)):
@@ -390,7 +424,7 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
             motion[f] = [float(w) for w in words]
         except ValueError:
             bad = next(w for w in words if not _is_float(w))
-            tk.fail(n + 1, f"frame {f}: expected numbers, found {bad!r}")
+            tk.fail(n + 1, f"frame {f}: expected numbers, found {_short(bad)!r}")
         if not np.all(np.isfinite(motion[f])):
             tk.fail(n + 1, f"frame {f} contains NaN or inf")
         f += 1
@@ -407,6 +441,11 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
     )
 
 
+def _short(text: str, n: int = 40) -> str:
+    """`text` cut to n characters for a message (a 400-digit number stays readable)."""
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
 def _is_float(w: str) -> bool:
     try:
         float(w)
@@ -417,9 +456,7 @@ def _is_float(w: str) -> bool:
 
 def read_bvh(path: str | Path) -> Bvh:
     """Read and parse a .bvh file (UTF-8 or Latin-1 text)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"BVH file not found: {path}")
+    path = check_input_file(path, "BVH file")
     raw = path.read_bytes()
     try:
         text = raw.decode("utf-8-sig")

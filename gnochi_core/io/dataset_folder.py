@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gnochi_core.util.files import atomic_write_json, atomic_write_npz, read_versioned
+from gnochi_core.util.files import atomic_write_json, atomic_write_npz, read_npz, read_versioned
 
 DATASET_FORMAT = "gnochi-dataset/1"
 SHARD_KEYS = (
@@ -81,6 +81,13 @@ def write_shard(path: str | Path, arrays: dict) -> dict:
         clean[k] = a.astype(np.int32) if k in ("group", "variant") else a.astype(np.float64)
     atomic_write_npz(path, **clean)
     return {"file": path.name, "pairs": int(n), "sha256": file_sha256(path)}
+
+
+#: How to re-create a damaged shard: the build rebuilds shards whose checksum does not match.
+_SHARD_FIX = (
+    "re-create it by rerunning the `gnochi dataset build` command that made this folder "
+    "(it rebuilds damaged shards)"
+)
 
 
 def write_manifest(folder: str | Path, manifest: dict) -> Path:
@@ -164,9 +171,12 @@ def load_dataset(folder: str | Path, split: str | None = None, verify: bool = Fa
             )
         if verify and file_sha256(path) != entry["sha256"]:
             raise ValueError(f"{path}: checksum mismatch; the shard is corrupt, rebuild it")
-        with np.load(path, allow_pickle=False) as z:
-            for k in SHARD_KEYS:
-                parts[k].append(z[k])
+        z = read_npz(path, "dataset shard", _SHARD_FIX, keys=SHARD_KEYS)
+        missing = [k for k in SHARD_KEYS if k not in z]
+        if missing:
+            raise ValueError(f"{path}: the shard lacks {missing}; {_SHARD_FIX}")
+        for k in SHARD_KEYS:
+            parts[k].append(z[k])
     arrays = {
         k: (np.concatenate(v) if v else np.zeros((0,) + _SHAPES[k])) for k, v in parts.items()
     }

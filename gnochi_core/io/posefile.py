@@ -16,6 +16,12 @@ b_transl`` (and ``meta`` as a JSON string).
 
 Writes are atomic. JSON floats are rounded to 12 decimals, so read(write(x)) matches x to
 1e-12; .npz is exact.
+
+A file never chooses which other files get loaded: its ``body`` names a registered body
+(`FILE_BODIES`: "open", "smpl"), never a path; a body file comes from the command line
+(``--body FILE``) or the environment (``$GNOCHI_SMPL_PATH``). Translations beyond
+`MAX_TRANSL_M` (1 km) from the origin are refused: there the float32 meshes and the metres
+voxel lattice collapse.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ import numpy as np
 
 from gnochi_core.body.skeleton import JOINT_NAMES, NUM_JOINTS, joint_index
 from gnochi_core.pose import Pair, Pose
-from gnochi_core.util.files import atomic_write_npz, atomic_write_text
+from gnochi_core.util.files import atomic_write_npz, atomic_write_text, read_json, read_npz
 
 __all__ = [
     "POSE_FORMAT",
@@ -45,6 +51,8 @@ __all__ = [
     "write_pose",
     "read_pair",
     "write_pair",
+    "FILE_BODIES",
+    "MAX_TRANSL_M",
 ]
 
 POSE_FORMAT = "gnochi-pose/1"
@@ -52,11 +60,41 @@ PAIR_FORMAT = "gnochi-pair/1"
 _DECIMALS = 12
 _POSE_KEYS = {"format", "body", "axis_angle", "transl"}
 _PAIR_KEYS = {"format", "body", "a", "b", "meta"}
+#: The body names a pose or pair file may give (`gnochi_core.body.registry`).
+FILE_BODIES = ("open", "smpl")
+#: The largest |transl| component (m) a pose or pair file may hold.
+MAX_TRANSL_M = 1000.0
 
 
 # ----------------------------------------------------------------------------- parsing
 def _fail(source: str | None, msg: str):
     raise ValueError(f"{source}: {msg}" if source else msg)
+
+
+def _check_body(body, source: str | None, where: str = "body") -> str:
+    """`body` when it is a registered body name; ValueError otherwise (a path never loads)."""
+    if not isinstance(body, str) or not body:
+        _fail(source, f'{where} must be a non-empty string such as "open", got {body!r}')
+    if body not in FILE_BODIES:
+        _fail(
+            source,
+            f"{where} {body!r} is not a registered body ({', '.join(map(repr, FILE_BODIES))}); "
+            "a file names its body and never gives a path to one: pass a body file on the "
+            "command line with --body FILE (or set $GNOCHI_SMPL_PATH for 'smpl')",
+        )
+    return body
+
+
+def _check_transl(t, source: str | None, where: str = "transl"):
+    """`t` (3,) when every component is within `MAX_TRANSL_M`; ValueError otherwise."""
+    far = float(np.max(np.abs(np.asarray(t, dtype=np.float64))))
+    if far > MAX_TRANSL_M:
+        _fail(
+            source,
+            f"{where} lies {far:.4g} m from the origin, beyond the {MAX_TRANSL_M:g} m (1 km) "
+            "a pose may be placed at; is the file in millimetres or centimetres? give metres",
+        )
+    return t
 
 
 def _check_format(obj: dict, expected: str, other: str, source: str | None, *, required=True):
@@ -153,11 +191,11 @@ def parse_pose(
     extra = sorted(set(obj) - _POSE_KEYS)
     if extra:
         warnings.warn(f"{source or 'pose'}: ignoring unknown fields {extra}", stacklevel=3)
-    body = obj.get("body", default_body)
-    if not isinstance(body, str) or not body:
-        _fail(source, f'{_prefix}body must be a non-empty string such as "open", got {body!r}')
+    body = _check_body(obj.get("body", default_body), source, f"{_prefix}body")
     aa = _parse_axis_angle(obj["axis_angle"], source, _prefix)
-    transl = _vec3(obj["transl"], f"{_prefix}transl", source)
+    transl = _check_transl(
+        _vec3(obj["transl"], f"{_prefix}transl", source), source, f"{_prefix}transl"
+    )
     return Pose(aa, np.asarray(transl), body)
 
 
@@ -187,9 +225,7 @@ def parse_pair(obj: dict, *, source: str | None = None) -> Pair:
     extra = sorted(set(obj) - _PAIR_KEYS)
     if extra:
         warnings.warn(f"{source or 'pair'}: ignoring unknown fields {extra}", stacklevel=2)
-    body = obj.get("body", "open")
-    if not isinstance(body, str) or not body:
-        _fail(source, f'body must be a non-empty string such as "open", got {body!r}')
+    body = _check_body(obj.get("body", "open"), source)
     meta = obj.get("meta", {})
     if not isinstance(meta, dict):
         _fail(source, f"meta must be a JSON object, got {type(meta).__name__}")
@@ -245,17 +281,7 @@ def _write_json(path: Path, obj: dict) -> Path:
 
 
 def _read_json(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"file not found: {path}")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise ValueError(
-            f"{path}: not valid JSON ({e.msg} at line {e.lineno}, column "
-            f"{e.colno}); fix the syntax or re-export the file"
-        ) from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: not a UTF-8 text file; expected JSON") from None
+    return read_json(path, "pose or pair file")
 
 
 def _suffix(path: Path, what: str) -> str:
@@ -267,15 +293,9 @@ def _suffix(path: Path, what: str) -> str:
 
 # ---------------------------------------------------------------------------- npz files
 def _npz_dict(path: Path) -> dict:
-    if not path.is_file():
-        raise FileNotFoundError(f"file not found: {path}")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except ValueError as e:
-        raise ValueError(f"{path}: cannot read as .npz without pickles ({e})") from None
-    except (OSError, EOFError) as e:
-        raise ValueError(f"{path}: not a valid .npz file ({e})") from None
+    return read_npz(
+        path, "pose or pair .npz", "re-create it (gnochi_core.io.posefile.write_pose / write_pair)"
+    )
 
 
 def _npz_str(z: dict, key: str, default=None):
@@ -316,10 +336,7 @@ def _npz_open(path: Path, expected: str, other: str) -> tuple[dict, str, str]:
     z = _npz_dict(path)
     src = str(path)
     _npz_format(z, expected, other, src)
-    body = _npz_str(z, "body", "open")
-    if not isinstance(body, str) or not body:
-        _fail(src, f"body must be a non-empty string, got {body!r}")
-    return z, src, body
+    return z, src, _check_body(_npz_str(z, "body", "open"), src)
 
 
 # ------------------------------------------------------------------------------- public
@@ -329,9 +346,8 @@ def read_pose(path: str | Path) -> Pose:
     if _suffix(path, "pose") == ".json":
         return parse_pose(_read_json(path), source=str(path))
     z, src, body = _npz_open(path, POSE_FORMAT, PAIR_FORMAT)
-    return Pose(
-        _npz_array(z, "axis_angle", (NUM_JOINTS, 3), src), _npz_array(z, "transl", (3,), src), body
-    )
+    transl = _check_transl(_npz_array(z, "transl", (3,), src), src)
+    return Pose(_npz_array(z, "axis_angle", (NUM_JOINTS, 3), src), transl, body)
 
 
 def write_pose(path: str | Path, pose: Pose) -> Path:
@@ -367,7 +383,7 @@ def read_pair(path: str | Path) -> Pair:
     poses = [
         Pose(
             _npz_array(z, f"{k}_axis_angle", (NUM_JOINTS, 3), src),
-            _npz_array(z, f"{k}_transl", (3,), src),
+            _check_transl(_npz_array(z, f"{k}_transl", (3,), src), src, f"{k}_transl"),
             body,
         )
         for k in ("a", "b")

@@ -279,6 +279,6 @@ def config_from_dict(cls, d: dict, where: str = "config"):
 def config_from_json(cls, text: str, where: str = "config"):
     try:
         d = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{where}: not valid JSON ({e})") from None
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"{where}: not valid JSON ({type(e).__name__}: {e})") from None
     return config_from_dict(cls, d, where)

@@ -24,7 +24,7 @@ import numpy as np
 
 from gnochi_core.models.arch import KINDS, config_class, expected_shapes
 from gnochi_core.models.config import config_from_json, config_to_json
-from gnochi_core.util.files import atomic_write_npz
+from gnochi_core.util.files import atomic_write_npz, read_npz
 
 #: Overrides the shipped weights folder.
 WEIGHTS_ENV = "GNOCHI_WEIGHTS"
@@ -32,6 +32,10 @@ WEIGHTS_ENV = "GNOCHI_WEIGHTS"
 WEIGHTS_FORMAT = "gnochi-weights/1"
 _RESERVED = ("__format__", "__kind__", "__config__", "__meta__")
 _FIX = "retrain it with `gnochi train` or re-export it with this version of gnochi"
+#: A file that cannot be read at all (truncated, damaged, not an archive).
+_REDO = (
+    "re-create it with `gnochi train` (or copy it again); for the shipped weights, reinstall gnochi"
+)
 
 
 @dataclass(frozen=True)
@@ -127,34 +131,30 @@ def _json_default(o):
 def load_weights(path: str | Path, kind: str | None = None) -> Weights:
     """Read and validate a weights file; `kind` (if given) must match the file's kind."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise FileNotFoundError(
             f"weights file not found: {path}; train one with `gnochi train` "
             "or omit --weights to use the shipped weights"
         )
+    z = read_npz(path, "weights file", _REDO)
+    files = set(z)
+    fmt = str(z["__format__"]) if "__format__" in files else "<missing>"
+    if fmt != WEIGHTS_FORMAT:
+        raise ValueError(f"{path}: weights format {fmt!r} is not {WEIGHTS_FORMAT!r}; {_FIX}")
+    for key in ("__kind__", "__config__"):
+        if key not in files:
+            raise ValueError(f"{path}: weights file lacks {key!r}; {_FIX}")
+    file_kind = str(z["__kind__"])
+    if file_kind not in KINDS:
+        raise ValueError(f"{path}: unknown weights kind {file_kind!r}; expected one of {KINDS}")
+    if kind is not None and file_kind != kind:
+        raise ValueError(f"{path}: holds {file_kind} weights, but {kind} weights were expected")
+    cfg = config_from_json(config_class(file_kind), str(z["__config__"]), f"{path}: config")
     try:
-        z = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a readable .npz weights file ({e})") from None
-    with z:
-        files = set(z.files)
-        fmt = str(z["__format__"]) if "__format__" in files else "<missing>"
-        if fmt != WEIGHTS_FORMAT:
-            raise ValueError(f"{path}: weights format {fmt!r} is not {WEIGHTS_FORMAT!r}; {_FIX}")
-        for key in ("__kind__", "__config__"):
-            if key not in files:
-                raise ValueError(f"{path}: weights file lacks {key!r}; {_FIX}")
-        file_kind = str(z["__kind__"])
-        if file_kind not in KINDS:
-            raise ValueError(f"{path}: unknown weights kind {file_kind!r}; expected one of {KINDS}")
-        if kind is not None and file_kind != kind:
-            raise ValueError(f"{path}: holds {file_kind} weights, but {kind} weights were expected")
-        cfg = config_from_json(config_class(file_kind), str(z["__config__"]), f"{path}: config")
-        try:
-            meta = json.loads(str(z["__meta__"])) if "__meta__" in files else {}
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: __meta__ is not valid JSON ({e}); {_FIX}") from None
-        arrays = {k: np.asarray(z[k]) for k in files if k not in _RESERVED}
+        meta = json.loads(str(z["__meta__"])) if "__meta__" in files else {}
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"{path}: __meta__ is not valid JSON ({e}); {_FIX}") from None
+    arrays = {k: np.asarray(v) for k, v in z.items() if k not in _RESERVED}
     check_arrays(file_kind, cfg, arrays, str(path))
     return Weights(kind=file_kind, config=cfg, arrays=arrays, meta=meta, path=str(path))
 

@@ -49,7 +49,6 @@ The math is `control_rig.ControlDrive`.
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -463,13 +462,10 @@ def write_bone_map(path: str | Path, mapping: dict[str, str], name: str = "custo
 def read_bone_map(path: str | Path) -> tuple[str, dict[str, str]]:
     """Read a ``gnochi-bonemap/1`` JSON file: ``(name, {smpl_joint: bone})`` (not yet checked
     against a rig: call `check_bone_map`)."""
+    from gnochi_core.util.files import read_json
+
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"bone map file not found: {path}")
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    obj = read_json(path, "bone map file")
     if not isinstance(obj, dict) or obj.get("format") != BONEMAP_FORMAT:
         raise ValueError(f'{path}: expected a JSON object with "format": "{BONEMAP_FORMAT}"')
     m = obj.get("map")

@@ -142,12 +142,15 @@ def test_cli_batch(installed_user_dir, tmp_path):
         str(out),
         "--json",
     ]
+    env["GNOCHI_PROGRESS_S"] = "0"  # a progress line on every frame, not every 5 s
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO, timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]
     s = json.loads(proc.stdout)
     assert s["frames"] == 10 and s["keys"] == 10 and s["out"] == str(out.resolve())
     assert {"frames", "keys", "inter_cm3_mean", "contact_rate", "out"} <= set(s)
-    assert "frame 10 (10/10)" in proc.stderr  # progress
+    # progress: done / total, rate and ETA while it runs, then the final count
+    assert "GNOCHI batch: decoded 1/10 frames (10.0%)" in proc.stderr
+    assert "ETA" in proc.stderr and "GNOCHI batch: decoded 10/10 frames" in proc.stderr
     assert _sha(shot) == sha
     _check(user, tmp_path, out, shot, s["reaction"])
     # Writing over the input, or over an existing output without --force, is refused.

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from gnochi_core.collision.metrics.lattice import check_lattice_memory
+
 
 def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Enclosed volume (m³) of a closed, outward-oriented mesh (divergence theorem)."""
@@ -28,12 +30,21 @@ def mesh_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
 _OFFSETS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
 
 
+#: Peak bytes per overlap voxel: its centre and the two part-SDF queries made on it
+#: (measured: 226 at 2 mm on the open body).
+BYTES_PER_VOXEL = 256
+
+
 def _overlap_voxels(points: np.ndarray, voxel: float, cell: float) -> np.ndarray:
-    """Centres of the `voxel` grid inside the `cell` cells holding `points`, dilated by one cell."""
+    """Centres of the `voxel` grid inside the `cell` cells holding `points`, dilated by one cell.
+    Refuses (`LatticeTooLarge`) a grid whose memory estimate is over the lattice limit."""
     k = max(1, int(round(cell / voxel)))
     cell = k * voxel
     cells = np.unique(np.floor(points / cell).astype(np.int64), axis=0)
     cells = np.unique((cells[:, None, :] + _OFFSETS[None]).reshape(-1, 3), axis=0)
+    check_lattice_memory(
+        float(len(cells)) * k**3, BYTES_PER_VOXEL, voxel, 3, "the estimate's overlap voxels"
+    )
     sub = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), -1).reshape(-1, 3)
     return ((cells[:, None, :] * k + sub[None]).reshape(-1, 3) + 0.5) * voxel
 

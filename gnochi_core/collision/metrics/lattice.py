@@ -22,21 +22,49 @@ through edge functions computed once per undirected edge (lower vertex index fir
 triangles sharing an edge always agree on which side the column passes: a watertight mesh is
 crossed exactly once per sheet, even where a column runs through an edge or a vertex.
 
+Memory: the candidate (triangle, column) pairs of `column_crossings` grow as 1 / voxel², and
+the interior points of the self-intersection as 1 / voxel³. Both counts are known before
+anything is allocated; an estimate above `max_lattice_bytes()` (`MAX_LATTICE_GB`, 4 GB, or
+``$GNOCHI_MAX_LATTICE_GB``) raises `LatticeTooLarge` with the estimate and the smallest voxel
+that fits, instead of running the host out of memory.
+
 Shapes: vertices (V, 3) metres, faces (F, 3) int, outward-oriented (the body asset's are).
 """
 
 from __future__ import annotations
 
+import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
 from gnochi_core.util.arrays import cols_max, cols_min, rows_max, rows_min
 
-__all__ = ["VOXEL", "Crossings", "column_crossings", "winding_numbers", "lattice_points"]
+__all__ = [
+    "VOXEL",
+    "Crossings",
+    "column_crossings",
+    "winding_numbers",
+    "lattice_points",
+    "LatticeTooLarge",
+    "MAX_LATTICE_GB",
+    "max_lattice_bytes",
+    "check_lattice_memory",
+]
 
 #: Default voxel edge (m): the 5 mm Inter lattice of docs/contracts.md (finer is allowed).
 VOXEL = 0.005
+
+#: Memory one lattice computation may use (GB, 1e9 bytes); ``$GNOCHI_MAX_LATTICE_GB`` overrides.
+MAX_LATTICE_GB = 4.0
+LATTICE_GB_ENV = "GNOCHI_MAX_LATTICE_GB"
+#: Peak bytes per candidate (triangle, column) pair in `column_crossings`, measured on the open
+#: body (245 at 0.7 mm, falling towards it from 818 at 5 mm, where fixed costs dominate).
+BYTES_PER_CANDIDATE = 256
+#: Peak bytes per interior point of the self-intersection (its coordinates, winding number,
+#: and the per-group generalized winding numbers and sums it is tested with).
+BYTES_PER_POINT = 512
 
 
 def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -132,6 +160,80 @@ def _vertical_hits(v: np.ndarray, ft: np.ndarray, px: np.ndarray, pz: np.ndarray
     return hit, y, sign
 
 
+# ------------------------------------------------------------------------------ memory
+class LatticeTooLarge(ValueError):
+    """A lattice computation would need more memory than `max_lattice_bytes()`.
+
+    needed, limit: bytes; voxel: the voxel asked for (m); min_voxel: the smallest voxel whose
+    estimate fits the limit (m)."""
+
+    def __init__(self, needed: float, limit: float, voxel: float, min_voxel: float, what: str):
+        self.needed, self.limit, self.voxel, self.min_voxel = needed, limit, voxel, min_voxel
+        super().__init__(
+            f"{what} on a {voxel * 1000:g} mm voxel lattice needs about {needed / 1e9:.1f} GB "
+            f"of memory, over the {limit / 1e9:g} GB limit (${LATTICE_GB_ENV}); the smallest "
+            f"voxel that fits is about {min_voxel * 1000:.3g} mm"
+        )
+
+
+def max_lattice_bytes() -> float:
+    """The memory limit of one lattice computation in bytes (`MAX_LATTICE_GB` or the env)."""
+    text = os.environ.get(LATTICE_GB_ENV, "").strip()
+    if not text:
+        return MAX_LATTICE_GB * 1e9
+    try:
+        gb = float(text)
+    except ValueError:
+        gb = float("nan")
+    if not (gb > 0 and math.isfinite(gb)):
+        raise ValueError(f"${LATTICE_GB_ENV} must be a positive number of GB, got {text!r}")
+    return gb * 1e9
+
+
+def _round_up(x: float) -> float:
+    """x rounded up to 3 significant digits (a voxel to suggest)."""
+    if x <= 0:
+        return x
+    e = math.floor(math.log10(x)) - 2
+    return math.ceil(x / 10.0**e - 1e-9) * 10.0**e
+
+
+def check_lattice_memory(count: float, per_item: float, voxel: float, power: int, what: str):
+    """Raise `LatticeTooLarge` when count * per_item bytes exceed the limit. count scales as
+    1 / voxel**power (2: columns, 3: voxels), which gives the smallest voxel that fits."""
+    needed, limit = float(count) * per_item, max_lattice_bytes()
+    if needed > limit:
+        min_voxel = _round_up(voxel * (needed / limit) ** (1.0 / power))
+        raise LatticeTooLarge(needed, limit, voxel, min_voxel, what)
+
+
+def _candidate_count(x0, x1, z0, z1, window, h: float) -> float:
+    """Candidate (triangle, column) pairs of triangles with xz bounds [x0, x1] x [z0, z1]."""
+    i0, k0, ni, nk = window
+    ci = np.minimum(np.floor(x1 / h - 0.5), i0 + ni - 1) - np.maximum(np.ceil(x0 / h - 0.5), i0)
+    ck = np.minimum(np.floor(z1 / h - 0.5), k0 + nk - 1) - np.maximum(np.ceil(z0 / h - 0.5), k0)
+    return float((np.maximum(ci + 1, 0) * np.maximum(ck + 1, 0)).sum())
+
+
+def _too_many_candidates(fx, fz, lo_xz, hi_xz, h: float, count: float) -> LatticeTooLarge:
+    """The error for `count` candidates on voxel h; the smallest voxel that fits is found by
+    bisection on the exact candidate count."""
+    bounds = rows_min(fx), rows_max(fx), rows_min(fz), rows_max(fz)
+    limit = max_lattice_bytes()
+
+    def need(v: float) -> float:
+        return _candidate_count(*bounds, _window(lo_xz, hi_xz, v), v) * BYTES_PER_CANDIDATE
+
+    needed = count * BYTES_PER_CANDIDATE
+    lo, hi = h, h * math.sqrt(needed / limit) * 2.0  # the count falls about as 1 / h^2
+    while need(hi) > limit:
+        hi *= 2.0
+    for _ in range(40):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if need(mid) <= limit else (mid, hi)
+    return LatticeTooLarge(needed, limit, h, _round_up(hi), "this mesh's lattice crossings")
+
+
 def column_crossings(vertices, faces, voxel: float = VOXEL, window=None) -> Crossings:
     """Every crossing of the mesh with the vertical lattice lines of a window.
 
@@ -155,6 +257,10 @@ def column_crossings(vertices, faces, voxel: float = VOXEL, window=None) -> Cros
     ck1 = np.minimum(np.floor(rows_max(fz) / h - 0.5).astype(np.int64), k0 + nk - 1)
     cni, cnk = ci1 - ci0 + 1, ck1 - ck0 + 1
     cnt = np.where((cni > 0) & (cnk > 0), cni * cnk, 0)
+    total = float(cnt.sum())
+    if total * BYTES_PER_CANDIDATE > max_lattice_bytes():  # refuse before allocating
+        lo_xz, hi_xz = (np.asarray(w, float) for w in window)
+        raise _too_many_candidates(fx, fz, lo_xz, hi_xz, h, total)
     keep = np.flatnonzero(cnt)
     if keep.size == 0:
         return empty

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from gnochi_core.collision.metrics.lattice import (
+    BYTES_PER_POINT,
     VOXEL,
     Crossings,
     _centres_below,
@@ -22,6 +23,7 @@ from gnochi_core.collision.metrics.lattice import (
     _mesh,
     _sorted_events,
     _voxel,
+    check_lattice_memory,
     column_crossings,
     lattice_points,
 )
@@ -154,6 +156,7 @@ def _interior_from_crossings(c: Crossings, min_winding: int = 1, return_winding:
     total = int(n.sum())
     if total == 0:
         return empty if return_winding else empty[0]
+    check_lattice_memory(total, BYTES_PER_POINT, h, 3, "the interior points of this mesh")
     colr = np.repeat(col, n)
     j = np.repeat(jl, n) + (np.arange(total) - np.repeat(np.cumsum(n) - n, n))
     x, z = c.column_xz(colr)

@@ -12,9 +12,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
-
 from gnochi_core.collision.sdf.fast import PartSDF
+from gnochi_core.util.files import read_npz
 
 __all__ = ["PART_SDF_FORMAT", "load_part_sdf", "part_sdf_path"]
 
@@ -36,6 +35,13 @@ _KEYS = (
 )
 
 
+#: How to re-create a damaged part SDF file.
+_REBAKE = (
+    "re-create it with `python scripts/bake_part_sdf.py` (needs the [train] extra); for the "
+    "shipped asset, reinstall gnochi"
+)
+
+
 def part_sdf_path() -> Path:
     """The shipped asset, ``gnochi_core/assets/open_body_sdf.npz``."""
     return Path(__file__).resolve().parents[2] / "assets" / "open_body_sdf.npz"
@@ -44,22 +50,25 @@ def part_sdf_path() -> Path:
 def load_part_sdf(path=None) -> "PartSDF":
     """Load a `gnochi-part-sdf/1` file (default: the shipped open-body asset)."""
     p = part_sdf_path() if path is None else Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise FileNotFoundError(
             f"part SDF asset not found: {p}; bake it with "
             "`python scripts/bake_part_sdf.py` (needs the [train] extra)"
         )
-    with np.load(p, allow_pickle=False) as z:
-        fmt = str(z["format"]) if "format" in z.files else "<missing>"
-        if fmt != PART_SDF_FORMAT:
-            raise ValueError(
-                f"{p}: part SDF format {fmt!r} is not {PART_SDF_FORMAT!r}; "
-                "re-bake it with `python scripts/bake_part_sdf.py`"
-            )
-        missing = [k for k in _KEYS if k not in z.files]
-        if missing:
-            raise ValueError(f"{p}: part SDF file lacks {missing}; re-bake it")
-        arrays = {k: z[k] for k in _KEYS}
-        meta = json.loads(str(z["meta"])) if "meta" in z.files else {}
-        sha = str(z["body_sha256"]) if "body_sha256" in z.files else ""
+    z = read_npz(p, "part SDF file", _REBAKE)
+    fmt = str(z["format"]) if "format" in z else "<missing>"
+    if fmt != PART_SDF_FORMAT:
+        raise ValueError(
+            f"{p}: part SDF format {fmt!r} is not {PART_SDF_FORMAT!r}; "
+            "re-bake it with `python scripts/bake_part_sdf.py`"
+        )
+    missing = [k for k in _KEYS if k not in z]
+    if missing:
+        raise ValueError(f"{p}: part SDF file lacks {missing}; re-bake it")
+    arrays = {k: z[k] for k in _KEYS}
+    try:
+        meta = json.loads(str(z["meta"])) if "meta" in z else {}
+    except (json.JSONDecodeError, RecursionError) as e:
+        raise ValueError(f"{p}: part SDF meta is not valid JSON ({e}); {_REBAKE}") from None
+    sha = str(z["body_sha256"]) if "body_sha256" in z else ""
     return PartSDF(arrays, meta=meta, body_sha256=sha)

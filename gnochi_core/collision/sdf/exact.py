@@ -47,9 +47,10 @@ def _igl():
     try:
         import igl
     except ImportError as e:  # pragma: no cover - igl is in the [train] extra
-        raise ImportError(
+        raise ModuleNotFoundError(
             "exact signed distance needs libigl: pip install 'gnochi[train]' (or libigl>=2.5); "
-            "inside Blender use gnochi_core.collision.sdf.fast"
+            "inside Blender use gnochi_core.collision.sdf.fast",
+            name="igl",
         ) from e
     return igl
 
