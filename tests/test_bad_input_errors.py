@@ -176,6 +176,42 @@ def test_truncated_dataset_shard_names_the_file(tmp_path):
     assert not (tmp_path / "x.png").exists()
 
 
+def test_dataset_show_never_writes_over_a_shard_or_an_existing_file(tmp_path):
+    from gnochi_core.io.dataset_folder import write_manifest, write_shard
+
+    d = tmp_path / "D"
+    d.mkdir()
+    n = 1
+    arrays = {
+        "a_axis_angle": np.zeros((n, 24, 3)),
+        "a_transl": np.zeros((n, 3)),
+        "b_axis_angle": np.zeros((n, 24, 3)),
+        "b_transl": np.array([[0.0, 0.0, 0.6]]),
+        "group": np.zeros(n, np.int32),
+        "variant": np.zeros(n, np.int32),
+        "inter_cm3": np.zeros(n),
+        "min_distance_m": np.zeros(n),
+    }
+    entry = write_shard(d / "shard-00000.npz", arrays)
+    write_manifest(d, {"groups": {"g": {"split": "train"}}, "shards": [entry], "body": "open"})
+    old = tmp_path / "old.png"
+    old.write_bytes(b"an earlier picture")
+    r = run_gnochi(["dataset", "show", d, "--index", "0", "--png", old], inputs=[d, old])
+    r.assert_user_error(names=[old, "--overwrite"])
+    shard = d / "shard-00000.npz"
+    for extra in ([], ["--overwrite"]):
+        r = run_gnochi(
+            ["dataset", "show", d, "--index", "0", "--png", tmp_path / "p.png", "--glb", shard]
+            + extra,
+            inputs=[d],
+        )
+        r.assert_user_error(names=[shard])
+    assert not (tmp_path / "p.png").exists()
+    r = run_gnochi(["dataset", "show", d, "--index", "0", "--png", old, "--overwrite"], inputs=[d])
+    assert r.returncode == 0, r.stderr
+    assert old.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 @pytest.mark.parametrize("content", ["truncated", "text"])
 def test_damaged_body_npz_names_the_file(tmp_path, pair, content):
     body = tmp_path / "body.npz"

@@ -94,6 +94,7 @@ def add_arguments(p):
     w.add_argument("--png", type=Path, required=True, help="write the picture here (.png)")
     w.add_argument("--glb", type=Path, help="also write both meshes here (.glb)")
     w.add_argument("--renderer", default="auto", choices=("auto", "numpy", "blender"))
+    w.add_argument("--overwrite", action="store_true", help="replace an existing --png / --glb")
 
 
 def run(args) -> dict:
@@ -144,7 +145,12 @@ def _show(args) -> dict:
     from gnochi_core.body.registry import load_body_data
     from gnochi_core.io.dataset_folder import load_dataset
     from gnochi_core.render import GREEN, PURPLE, render_png
+    from gnochi_core.util.outputs import check_output_file
 
+    for flag, path in (("--png", args.png), ("--glb", args.glb)):
+        if path is not None:  # never inside the dataset: its files are inputs
+            shards = sorted(Path(args.folder).glob("*")) if Path(args.folder).is_dir() else []
+            check_output_file(path, flag=flag, overwrite=args.overwrite, inputs=shards)
     ds = load_dataset(args.folder)
     if not 0 <= args.index < len(ds):
         raise ValueError(f"--index {args.index} is out of range: the dataset has {len(ds)} pairs")
