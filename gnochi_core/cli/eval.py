@@ -46,6 +46,7 @@ def add_arguments(p):
 
 def run(args) -> dict:
     import numpy as np
+
     from gnochi_core.body.model import Body
     from gnochi_core.io.dataset_folder import load_dataset
     from gnochi_core.models.evaluate import (

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import matrix_to_axis_angle
 
