@@ -147,15 +147,15 @@ def _show(args) -> dict:
     from gnochi_core.render import GREEN, PURPLE, render_png
     from gnochi_core.util.outputs import check_output_file
 
-    for flag, path in (("--png", args.png), ("--glb", args.glb)):
-        if path is not None:  # never inside the dataset: its files are inputs
-            shards = sorted(Path(args.folder).glob("*")) if Path(args.folder).is_dir() else []
-            check_output_file(path, flag=flag, overwrite=args.overwrite, inputs=shards)
     ds = load_dataset(args.folder)
     if not 0 <= args.index < len(ds):
         raise ValueError(f"--index {args.index} is out of range: the dataset has {len(ds)} pairs")
     if args.png.suffix.lower() != ".png":
         raise ValueError(f"--png must end in .png, got {args.png}")
+    for flag, path in (("--png", args.png), ("--glb", args.glb)):
+        if path is not None:  # never inside the dataset: its files are inputs
+            shards = sorted(Path(args.folder).glob("*")) if Path(args.folder).is_dir() else []
+            check_output_file(path, flag=flag, overwrite=args.overwrite, inputs=shards)
     pair = ds.pair(args.index)
     body = Body(load_body_data(ds.manifest.get("body", "open")))
     meshes = [
