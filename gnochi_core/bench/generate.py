@@ -5,6 +5,9 @@
 - ``interpolate_decode``: one slerp + decode (the Blender slider), against the torch decoder.
 - ``refine``: the exact refine (resolver on R alone, C fixed, the numpy fast SDF) per reaction,
   against the resolver on igl's exact signed distance.
+- ``refine_touch``: the touch refine (the exact refine, then R's right palm brought onto C's
+  left shoulder top) per reaction, against the plain exact refine of the same reactions in
+  the same run; ``met`` counts the targets realized.
 - ``diagnostics``: the numpy contact estimate per reaction, against the exact voxel check.
 """
 
@@ -73,6 +76,21 @@ def run(repeat: int = 7) -> dict:
     ours = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
     base = median_time(refine_exact, 1) / len(aa)
     out["refine"] = figure(ours * 1e3, "ms", "same resolver on igl exact SDF", base * 1e3, False)
+
+    # the touch refine: the same reactions, each brought onto C's left shoulder top with its
+    # right palm (`contact_refine`), against the plain exact refine of this run
+    alts = cp.contact_targets("left_shoulder_top:right_palm")
+    met = []
+
+    def refine_touch():
+        met[:] = [t["met"] for i in cp._refine(pose, aa, tr, None, alts)[2] for t in i["targets"]]
+
+    plain = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
+    ours = median_time(refine_touch, max(1, repeat // 2)) / len(aa)
+    out["refine_touch"] = figure(
+        ours * 1e3, "ms", "plain exact refine of the same reactions", plain * 1e3, False
+    )
+    out["refine_touch"]["met"] = f"{sum(met)}/{len(met)}"
 
     from gnochi_core.collision.metrics.check import check_pair
     from gnochi_core.pose import Pose

@@ -10,7 +10,10 @@
 Pipeline (paper 4.4, plus our exact refine): θ_C and z ~ N(0, I) go into the cVAE decoder,
 giving R relative to C's root; CapFix corrects capsule collisions; R is placed back into C's
 world frame; the optional exact refine runs the SDF penalty resolver on R alone (C held
-fixed), with rigid backstops that guarantee an exact Inter <= 1 cm³ (`refine.Refiner`).
+fixed), with rigid backstops that guarantee an exact Inter <= 1 cm³ (`refine.Refiner`);
+with contact targets (``touch=``: a label, "left_shoulder_top:right_palm", pairs) the refine
+then brings R into those contacts, still valid, or says per target why not
+(`contact_refine.TouchRefiner`).
 
 Determinism: z comes from ``numpy.random.default_rng(seed)`` (PCG64, the same stream on every
 machine), and the networks are plain float32 numpy, so one (pose_c, seed) gives one answer.
@@ -87,6 +90,7 @@ class Copilot:
         self._rest_pelvis = body.rest_joints()[0]
         self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
         self._skin_faces = None
+        self._touch_model = None
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -129,21 +133,46 @@ class Copilot:
         return np.random.default_rng(int(seed)).standard_normal((n, self.latent))
 
     def generate(
-        self, pose_c: Pose, n: int = 8, seed: int = 0, fix: bool = True, refine: bool = False
+        self,
+        pose_c: Pose,
+        n: int = 8,
+        seed: int = 0,
+        fix: bool = True,
+        refine: bool = False,
+        touch=None,
+        c_role: str = "auto",
     ) -> list[Reaction]:
-        """n reactions to `pose_c` (world). The same (pose_c, seed) gives the same reactions."""
-        z = self.sample_latents(n, seed)
-        return self._react(_check_pose(pose_c), z, fix, refine)
+        """n reactions to `pose_c` (world). The same (pose_c, seed) gives the same reactions.
 
-    def decode(self, pose_c: Pose, z, fix: bool = True, refine: bool = False) -> Reaction:
+        touch: contact targets the refine brings R into (needs refine=True): an interaction
+        label, "C_REGION:R_REGION[,...]", (c_region, r_region) pairs or `ContactTarget`s
+        (`contact_targets`); c_role: how a label's persons map onto C ("a", "b", "auto")."""
+        z = self.sample_latents(n, seed)
+        return self._react(_check_pose(pose_c), z, fix, refine, touch, c_role)
+
+    def decode(
+        self,
+        pose_c: Pose,
+        z,
+        fix: bool = True,
+        refine: bool = False,
+        touch=None,
+        c_role: str = "auto",
+    ) -> Reaction:
         """The reaction for one latent z (latent,): the Blender slider's path."""
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (self.latent,):
             raise ValueError(f"z must have shape ({self.latent},), got {z.shape}")
-        return self.decode_many(pose_c, z[None], fix, refine)[0]
+        return self.decode_many(pose_c, z[None], fix, refine, touch, c_role)[0]
 
     def decode_many(
-        self, pose_c: Pose, Z, fix: bool = True, refine: bool = False
+        self,
+        pose_c: Pose,
+        Z,
+        fix: bool = True,
+        refine: bool = False,
+        touch=None,
+        c_role: str = "auto",
     ) -> list[Reaction]:
         """The reactions for latents Z (n, latent), in order (reaction i has index i).
 
@@ -157,7 +186,7 @@ class Copilot:
         _check_n(len(Z))
         if not np.isfinite(Z).all():
             raise ValueError("z contains NaN or inf")
-        return self._react(_check_pose(pose_c), Z, fix, refine)
+        return self._react(_check_pose(pose_c), Z, fix, refine, touch, c_role)
 
     def decode_poses(self, pose_c: Pose, z, fix: bool = True):
         """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3))."""
@@ -183,13 +212,22 @@ class Copilot:
         )
         return matrix_to_axis_angle(mats), transl_w
 
-    def refine(self, pose_c: Pose, pose_r: Pose, max_steps: int | None = None) -> tuple[Pose, dict]:
+    def refine(
+        self,
+        pose_c: Pose,
+        pose_r: Pose,
+        max_steps: int | None = None,
+        touch=None,
+        c_role: str = "auto",
+    ) -> tuple[Pose, dict]:
         """Any pose of R (world) made valid against C held fixed: (refined R, info).
 
         The exact refine of `generate(refine=True)`: the exact Inter of the result is <= 1 cm³
-        (REFINE_INTER_CM3) always, and R stays in contact when it was (see `_Refiner` for the
-        stages and the info keys: `refine.Refiner`). max_steps: the resolver's step limit per pass (None: its
-        default)."""
+        (REFINE_INTER_CM3) always, and R stays in contact when it was (`refine.Refiner` has
+        the stages and the info keys). max_steps: the resolver's step limit per pass (None:
+        its default). touch, c_role: contact targets to bring R into, as in `generate`
+        (`contact_refine.TouchRefiner`: info then holds `targets`, per target met or not and
+        why, and the touch_* keys)."""
         pose_c, pose_r = _check_pose(pose_c), _check_pose(pose_r, "pose_r")
         if max_steps is not None and (
             isinstance(max_steps, bool)
@@ -197,8 +235,22 @@ class Copilot:
             or max_steps < 0
         ):
             raise ValueError(f"max_steps must be a non-negative integer or None, got {max_steps!r}")
-        aa, t, info = self._refine(pose_c, pose_r.axis_angle[None], pose_r.transl[None], max_steps)
+        alts = None if touch is None else self.contact_targets(touch, c_role)
+        aa, t, info = self._refine(
+            pose_c, pose_r.axis_angle[None], pose_r.transl[None], max_steps, alts
+        )
         return Pose(aa[0], t[0], body=pose_r.body), info[0]
+
+    @staticmethod
+    def contact_targets(touch, c_role: str = "auto") -> list:
+        """The readings of a touch request, ``[(name, [ContactTarget, ...]), ...]``
+        (`touch.touch_alternatives`): one for explicit targets ("left_shoulder_top:right_palm",
+        pairs), up to four for an interaction label (C as person a or b, mirrored or not);
+        the refine realizes the reading whose targets lie nearest. ValueError names the valid
+        regions and labels."""
+        from gnochi_core.copilot.touch import touch_alternatives
+
+        return touch_alternatives(touch, c_role)
 
     def measure(self, pose_c: Pose, pose_r: Pose) -> dict:
         """Fast numpy estimates {min_distance_m, inter_cm3, iou, contact} for any pose of R."""
@@ -213,11 +265,18 @@ class Copilot:
         return np.asarray(self.models.prior.energy(aa[:, 1:22]), dtype=np.float64)
 
     # ------------------------------------------------------------------ internals
-    def _react(self, pose_c: Pose, z: np.ndarray, fix: bool, refine: bool) -> list[Reaction]:
+    def _react(
+        self, pose_c: Pose, z: np.ndarray, fix: bool, refine: bool, touch=None, c_role="auto"
+    ) -> list[Reaction]:
+        alts = None
+        if touch is not None:
+            if not refine:
+                raise ValueError("touch targets are made by the refine: pass refine=True")
+            alts = self.contact_targets(touch, c_role)
         aa_r, tr = self.decode_poses(pose_c, z, fix=fix)
         infos = [{} for _ in range(len(z))]
         if refine:
-            aa_r, tr, infos = self._refine(pose_c, aa_r, tr)
+            aa_r, tr, infos = self._refine(pose_c, aa_r, tr, None, alts)
         energy = once(lambda: self.prior_energy(aa_r))
         measure = self._measure_against(pose_c)
         return [
@@ -246,12 +305,49 @@ class Copilot:
 
         return measure
 
-    def _refine(self, pose_c: Pose, aa_r: np.ndarray, tr: np.ndarray, max_steps: int | None = None):
+    def _refine(
+        self,
+        pose_c: Pose,
+        aa_r: np.ndarray,
+        tr: np.ndarray,
+        max_steps: int | None = None,
+        alternatives=None,
+    ):
         from gnochi_core.copilot.refine import Refiner
 
         ref = Refiner(self.body, self.part_sdf, self.skin_faces, pose_c, max_steps)
-        out = [ref.run(a, t) for a, t in zip(aa_r, tr)]
+        if alternatives is None:
+            out = [ref.run(a, t) for a, t in zip(aa_r, tr)]
+        else:
+            from gnochi_core.copilot.contact_refine import TouchRefiner
+
+            energy = None if self.models.prior is None else self.prior_energy
+            tref = TouchRefiner(ref, self.touch_model, self.regions, self.limits, energy=energy)
+            out = [tref.run(a, t, alternatives) for a, t in zip(aa_r, tr)]
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), [o[2] for o in out]
+
+    @property
+    def touch_model(self):
+        """The resolver's `BodyModel` of the body (the touch refine's kinematics), built once."""
+        if self._touch_model is None:
+            from gnochi_core.collision.resolver.body import BodyModel
+
+            self._touch_model = BodyModel(self.body)
+        return self._touch_model
+
+    @property
+    def regions(self) -> dict:
+        """{region name: vertex indices} of the body (`body.regions.body_regions`)."""
+        from gnochi_core.body.regions import body_regions
+
+        return body_regions(self.body.data)
+
+    @property
+    def limits(self):
+        """The joint limits (`body.joint_limits.load_joint_limits`)."""
+        from gnochi_core.body.joint_limits import load_joint_limits
+
+        return load_joint_limits()
 
     @property
     def skin_faces(self) -> np.ndarray:

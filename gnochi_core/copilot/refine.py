@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from gnochi_core.util.arrays import in_box
 from gnochi_core.util.memo import once
 
 if TYPE_CHECKING:
@@ -28,6 +29,9 @@ BACKSTOP_TOL_M = 0.002
 BACKSTOP_START_M = 0.01
 #: Horizontal directions the backstop tries, fanned evenly around C's pelvis -> R's pelvis.
 BACKSTOP_DIRECTIONS = 8
+#: The contact test queries the vertices of each body within this distance (m) of the other's
+#: bounding box: 1 cm of contact plus a margin well above the part SDF's error (< 4 mm).
+TOUCH_BOX_M = 0.025
 
 
 class Refiner:
@@ -70,30 +74,75 @@ class Refiner:
         self.out_c = body.forward(pose_c.axis_angle, pose_c.transl)
         self.faces = skin_faces
         self._sdf_c = None  # C's posed part SDF, for the contact estimate
+        self._cross_c = None  # C's lattice crossings over its own xz extent, for `inter`
+        v = self.out_c.vertices
+        self._box_c = (v.min(0), v.max(0))
 
     # -------------------------------------------------------------- measurements
     def inter(self, aa, t) -> float:
-        """Exact lattice Inter (cm³) of R (aa, t) with C: `check_pair`'s definition."""
-        from gnochi_core.collision.metrics.volume import intersection_volume
+        """Exact lattice Inter (cm³) of R (aa, t) with C: `check_pair`'s definition.
 
-        v_r = self.body.forward(aa, t).vertices
-        return (
-            intersection_volume(self.out_c.vertices, self.faces, v_r, self.faces, self.voxel) * 1e6
-        )
+        C's crossings with the lattice columns are found once, over C's whole xz extent; each
+        call finds R's over the bounding-box overlap only and counts the centres inside both
+        (`intersection_volume_crossings`, the count `intersection_volume` makes: tests check
+        that the two agree)."""
+        return self.inter_vertices(self.body.forward(aa, t).vertices)
+
+    def inter_vertices(self, v_r: np.ndarray) -> float:
+        """`inter` for R's posed vertices (V, 3)."""
+        from gnochi_core.collision.metrics.lattice import column_crossings
+        from gnochi_core.collision.metrics.volume import intersection_volume_crossings
+
+        lo = np.maximum(self._box_c[0], v_r.min(0))
+        hi = np.minimum(self._box_c[1], v_r.max(0))
+        if np.any(lo > hi):
+            return 0.0
+        if self._cross_c is None:
+            self._cross_c = column_crossings(self.out_c.vertices, self.faces, self.voxel)
+        cross_r = column_crossings(v_r, self.faces, self.voxel, (lo[[0, 2]], hi[[0, 2]]))
+        return intersection_volume_crossings(self._cross_c, cross_r) * 1e6
+
+    def posed_sdf_c(self):
+        """C's posed part SDF (with the blend-zone walk), built once."""
+        if self._sdf_c is None:
+            self._sdf_c = self.part_sdf.pose(self.out_c.transforms)
+        return self._sdf_c
 
     def touching(self, aa, t, inter: float) -> bool:
         """Contact (docs/contracts.md, "Metrics"): Inter > 0, or min distance <= 1 cm, the
-        distance estimated by `collision.metrics.estimate` (either body's vertices in the
-        other's part SDF)."""
+        distance estimated from either body's vertices in the other's part SDF.
+
+        Only vertices inside the other body's bounding box grown by TOUCH_BOX_M are queried:
+        any other vertex is farther than that from every vertex of the other body, so its
+        signed distance is well above 1 cm and cannot decide contact. `touching_reference`
+        queries every vertex (`collision.metrics.estimate`); tests check that they agree."""
+        from gnochi_core.collision.metrics.check import CONTACT_M
+
+        if inter > 0:
+            return True
+        out_r = self.body.forward(aa, t)
+        v_r, v_c = out_r.vertices, self.out_c.vertices
+        m = TOUCH_BOX_M
+        near_r = in_box(v_r, self._box_c[0] - m, self._box_c[1] + m)
+        if near_r.any() and float(self.posed_sdf_c().sdf(v_r[near_r]).min()) <= CONTACT_M:
+            return True
+        near_c = in_box(v_c, v_r.min(0) - m, v_r.max(0) + m)
+        if not near_c.any():
+            return False
+        sdf_r = self.part_sdf.pose(out_r.transforms)
+        return float(sdf_r.sdf(v_c[near_c]).min()) <= CONTACT_M
+
+    def touching_reference(self, aa, t, inter: float) -> bool:
+        """`touching` with every vertex of both bodies queried (`estimate_min_distance`)."""
         from gnochi_core.collision.metrics.check import CONTACT_M
         from gnochi_core.collision.metrics.estimate import estimate_min_distance
 
         if inter > 0:
             return True
-        if self._sdf_c is None:
-            self._sdf_c = self.part_sdf.pose(self.out_c.transforms)
         out_r = self.body.forward(aa, t)
-        return estimate_min_distance(self.part_sdf, self.out_c, out_r, self._sdf_c) <= CONTACT_M
+        return (
+            estimate_min_distance(self.part_sdf, self.out_c, out_r, self.posed_sdf_c()) <= CONTACT_M
+        )
 
     def resolve(self, aa, t):
         from gnochi_core.collision.resolver.solver import resolve_poses

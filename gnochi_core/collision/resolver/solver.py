@@ -115,6 +115,9 @@ class Resolver:
         self._backend = backend
         self._part_sdf = None
         self._partial = False
+        # a fixed body's posing and SDF set-up, kept across resolves of the same pose (the
+        # copilot's refine holds one C against many R): {body: (key, PosedBody)}
+        self._fixed_posed: dict = {}
 
     @property
     def backend(self):
@@ -313,7 +316,9 @@ class Resolver:
         posed = [None, None]
         while True:
             for b in (0, 1):  # a fixed body is posed once: its SDF set-up is reused
-                if posed[b] is None or b in frees:
+                if posed[b] is None and b not in frees:
+                    posed[b] = self._posed_fixed(b, rot[b], tr[b])
+                elif posed[b] is None or b in frees:
                     v, G, A = m.pose(rot[b], tr[b])
                     posed[b] = PosedBody(v, G, {"A": A})
             for b in (0, 1):
@@ -369,6 +374,17 @@ class Resolver:
             seconds=time.perf_counter() - t0,
             history=history,
         )
+
+    def _posed_fixed(self, b: int, rot: np.ndarray, transl: np.ndarray) -> PosedBody:
+        """The posed fixed body b, reused while later resolves hold it at the same pose (bit
+        for bit): its vertices, transforms and the back end's posed SDF are built once."""
+        key = (rot.tobytes(), transl.tobytes())
+        hit = self._fixed_posed.get(b)
+        if hit is None or hit[0] != key:
+            v, G, A = self.model.pose(rot, transl)
+            hit = (key, PosedBody(v, G, {"A": A}))
+            self._fixed_posed[b] = hit
+        return hit[1]
 
     def _mass(self, posed: PosedBody) -> np.ndarray:
         """(75, 75) inertia M of one body at its current pose (kg, kg m, kg m²)."""

@@ -17,7 +17,6 @@ from gnochi_core.collision.sdf.grid_layout import _Part
 from gnochi_core.collision.sdf.kernels import (
     apply_inverse,
     closest_on_triangles,
-    cross,
     face_at,
     trilinear,
 )
@@ -47,49 +46,80 @@ class BlendZoneWalk:
     # ------------------------------------------------------------------ the posed mesh
     def _posed_mesh(self):
         """LBS-posed mesh, built on the first blend-zone query: per face [a, b-a, c-a,
-        |b-a|^2, (b-a).(c-a), |c-a|^2] (F, 12), unit face normals (F, 3) and angle-weighted
-        vertex normals (V, 3), i.e. the pseudonormals that sign distances exactly on a closed
-        mesh that does not intersect itself (Baerentzen and Aanaes 2005)."""
+        |b-a|^2, (b-a).(c-a), |c-a|^2] (F, 12) and unit face normals (F, 3). The vertex
+        normals that sign a walk ending on a vertex are computed for those vertices only
+        (`_vertex_normals`)."""
         if self._mesh is None:
             o = self._o
-            V, F, M = o._rest_v, o._F, self._M
-            Vp = np.stack(
-                [
-                    M[:, 4 * r] * V[:, 0]
-                    + M[:, 4 * r + 1] * V[:, 1]
-                    + M[:, 4 * r + 2] * V[:, 2]
-                    + M[:, 4 * r + 3]
-                    for r in range(3)
-                ],
-                1,
-            )
-            a, b, c = Vp[F[:, 0]], Vp[F[:, 1]], Vp[F[:, 2]]
-            ab, ac = b - a, c - a
-            frame = np.concatenate(
-                [
-                    a,
-                    ab,
-                    ac,
-                    np.einsum("ni,ni->n", ab, ab)[:, None],
-                    np.einsum("ni,ni->n", ab, ac)[:, None],
-                    np.einsum("ni,ni->n", ac, ac)[:, None],
-                ],
-                axis=1,
-            )
-            fn = cross(ab, ac)
+            V, M = o._rest_v, self._M
+            # coordinate-major: each posed coordinate and each corner's gather is one
+            # contiguous row (4x faster than the same arithmetic on (F, 3) views)
+            P = [
+                M[:, 4 * r] * V[:, 0]
+                + M[:, 4 * r + 1] * V[:, 1]
+                + M[:, 4 * r + 2] * V[:, 2]
+                + M[:, 4 * r + 3]
+                for r in range(3)
+            ]
+            a = [x.take(o._F_t[0]) for x in P]
+            ab = [x.take(o._F_t[1]) - ai for x, ai in zip(P, a)]
+            ac = [x.take(o._F_t[2]) - ai for x, ai in zip(P, a)]
+            frame = np.empty((len(a[0]), 12), dtype=np.float32)
+            for k in range(3):
+                frame[:, k], frame[:, 3 + k], frame[:, 6 + k] = a[k], ab[k], ac[k]
+            frame[:, 9] = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+            frame[:, 10] = ab[0] * ac[0] + ab[1] * ac[1] + ab[2] * ac[2]
+            frame[:, 11] = ac[0] * ac[0] + ac[1] * ac[1] + ac[2] * ac[2]
+            fn = np.empty((len(a[0]), 3), dtype=np.float32)
+            fn[:, 0] = ab[1] * ac[2] - ab[2] * ac[1]
+            fn[:, 1] = ab[2] * ac[0] - ab[0] * ac[2]
+            fn[:, 2] = ab[0] * ac[1] - ab[1] * ac[0]
             fn /= np.maximum(np.sqrt(np.einsum("ni,ni->n", fn, fn)), 1e-20)[:, None]
-            vn = np.zeros_like(Vp)
-            for k, (x, y, z) in enumerate(((a, b, c), (b, c, a), (c, a, b))):
-                u, w = y - x, z - x
-                cos = np.einsum("ni,ni->n", u, w) / np.maximum(
-                    np.sqrt(np.einsum("ni,ni->n", u, u) * np.einsum("ni,ni->n", w, w)), 1e-20
-                )
-                ang = np.arccos(np.clip(cos, -1.0, 1.0))
-                for d in range(3):
-                    vn[:, d] += np.bincount(F[:, k], ang * fn[:, d], minlength=len(Vp))
-            vn /= np.maximum(np.sqrt(np.einsum("ni,ni->n", vn, vn)), 1e-20)[:, None]
-            self._mesh = (frame.astype(np.float32), fn.astype(np.float32), vn.astype(np.float32))
+            self._mesh = (frame, fn)
         return self._mesh
+
+    def _vertex_normals(self, vid: np.ndarray) -> np.ndarray:
+        """(m, 3) angle-weighted unit normals of posed vertices vid (m,): the pseudonormals
+        that sign distances exactly on a closed mesh that does not intersect itself
+        (Baerentzen and Aanaes 2005). Each sums its fan's face normals, weighted by the
+        face's angle at the vertex (`vertex_normals_reference` sums every face's corners)."""
+        o = self._o
+        frame, fn = self._posed_mesh()
+        fan = o._fan.take(vid, axis=0)  # (m, K), padded by repeating the first face
+        m, k = fan.shape
+        real = (fan != fan[:, :1]) | (np.arange(k) == 0)[None, :]
+        fr = frame.take(fan.reshape(-1), axis=0).reshape(m, k, 12)
+        ab, ac = fr[..., 3:6], fr[..., 6:9]
+        corner = np.argmax(o._F.take(fan, axis=0) == vid[:, None, None], axis=2)  # (m, K)
+        # the two edges leaving the vertex: at a (b-a, c-a), at b (c-b, a-b), at c (a-c, b-c)
+        u = np.where((corner == 0)[..., None], ab, np.where((corner == 1)[..., None], ac - ab, -ac))
+        w = np.where((corner == 0)[..., None], ac, np.where((corner == 1)[..., None], -ab, ab - ac))
+        cos = np.einsum("mki,mki->mk", u, w) / np.maximum(
+            np.sqrt(np.einsum("mki,mki->mk", u, u) * np.einsum("mki,mki->mk", w, w)), 1e-20
+        )
+        ang = np.where(real, np.arccos(np.clip(cos, -1.0, 1.0)), 0.0)
+        n = np.einsum("mk,mki->mi", ang, fn.take(fan, axis=0))
+        return (n / np.maximum(np.sqrt(np.einsum("ni,ni->n", n, n)), 1e-20)[:, None]).astype(
+            np.float32
+        )
+
+    def vertex_normals_reference(self) -> np.ndarray:
+        """(V, 3) the angle-weighted normals of every posed vertex, summed over the corners
+        of all faces at once: the slow, obvious twin of `_vertex_normals`."""
+        o = self._o
+        frame, fn = self._posed_mesh()
+        F = o._F
+        a, b, c = frame[:, 0:3], frame[:, 0:3] + frame[:, 3:6], frame[:, 0:3] + frame[:, 6:9]
+        vn = np.zeros((o._rest_v.shape[0], 3))
+        for k, (x, y, z) in enumerate(((a, b, c), (b, c, a), (c, a, b))):
+            u, w = y - x, z - x
+            cos = np.einsum("ni,ni->n", u, w) / np.maximum(
+                np.sqrt(np.einsum("ni,ni->n", u, u) * np.einsum("ni,ni->n", w, w)), 1e-20
+            )
+            ang = np.arccos(np.clip(cos, -1.0, 1.0))
+            for d in range(3):
+                vn[:, d] += np.bincount(F[:, k], ang * fn[:, d], minlength=len(vn))
+        return vn / np.maximum(np.sqrt(np.einsum("ni,ni->n", vn, vn)), 1e-20)[:, None]
 
     # ------------------------------------------------------------------ the walk
     def _blend(self, face: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -239,7 +269,7 @@ class BlendZoneWalk:
         signed by the pseudonormal of the closest feature: face, edge (its two faces) or
         vertex (angle-weighted)."""
         o = self._o
-        _, fn, vn = self._posed_mesh()
+        fn = self._posed_mesh()[1]
         best_f, best_d2, best_l, best_c = state
         dist = np.sqrt(best_d2)
         nrm = fn.take(best_f, axis=0)
@@ -252,7 +282,7 @@ class BlendZoneWalk:
         vert = np.flatnonzero(nzero >= 2)
         if vert.size:
             k = np.argmax(best_l.take(vert, axis=0), axis=1)
-            nrm[vert] = vn.take(o._F[best_f.take(vert), k], axis=0)
+            nrm[vert] = self._vertex_normals(o._F[best_f.take(vert), k])
         off = p - best_c
         sign = np.where(np.einsum("ni,ni->n", off, nrm) < 0, -1.0, 1.0).astype(np.float32)
         far = dist > 1e-6

@@ -207,6 +207,7 @@ class PartSDF:
         self._W = W
         self._adj = face_adjacency(F)
         self._fan = vertex_fans(F, len(V))
+        self._F_t = np.ascontiguousarray(np.asarray(self._F).T)  # (3, F) corner columns
         self._fpart = W[F].sum(1).argmax(1).astype(np.int32)
 
     @property
