@@ -340,3 +340,46 @@ def test_balance_helpers():
          [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
     )  # fmt: skip
     np.testing.assert_allclose(solid_centroid(v + 2.0, f), [2.5, 2.5, 2.5], atol=1e-12)
+
+
+def test_generate_touch_flag_refines_towards_the_target(tmp_path):
+    import json
+
+    from cli_case import run_gnochi
+
+    bad = run_gnochi(
+        [
+            "generate",
+            "--pose",
+            "hand_on_shoulder",
+            "--touch",
+            "nope:right_palm",
+            "--out",
+            tmp_path / "bad",
+        ]
+    )
+    bad.assert_user_error(names=["nope", "left_shoulder_top"])
+    assert not (tmp_path / "bad").exists()
+    out = tmp_path / "ok"
+    r = run_gnochi(
+        [
+            "generate",
+            "--pose",
+            "hand_on_shoulder",
+            "--touch",
+            "left_shoulder_top:right_palm",
+            "--samples",
+            "1",
+            "--out",
+            out,
+            "--json",
+        ]
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout)
+    assert res["refine"] is True  # --touch implies the refine
+    (s,) = res["samples"]
+    (t,) = s["targets"]
+    assert (t["c_region"], t["r_region"]) == ("left_shoulder_top", "right_palm")
+    assert isinstance(t["met"], bool) and (t["met"] or t["reason"])
+    assert s["inter_cm3"] <= 1.0

@@ -1,4 +1,4 @@
-"""`gnochi generate --pose P --samples N --seed S --out O [--no-fix] [--refine]`.
+"""`gnochi generate --pose P --samples N --seed S --out O [--no-fix] [--refine] [--touch T]`.
 
 Writes into O: sample_NNN.json (R's world pose, gnochi-pose/1), sample_NNN.glb (C purple + R
 green), sheet.png (all samples), summary.json (the --json object). O must be new, empty or
@@ -59,6 +59,12 @@ def add_arguments(p):
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-fix", dest="fix", action="store_false", help="skip CapFix")
     p.add_argument("--refine", action="store_true", help="exact SDF refine of R (C held fixed)")
+    p.add_argument(
+        "--touch",
+        help="contact targets C_REGION:R_REGION[,...] (regions of gnochi_core/body/regions.toml, "
+        "e.g. left_shoulder_top:right_palm) or an interaction label; implies --refine, which "
+        "then also pulls each target within 1 cm, or says per reaction why it could not",
+    )
     p.add_argument("--weights", default=None, help="weights folder (default: the shipped weights)")
     p.add_argument("--body", default="open", help="'open' (default), 'smpl', or a body file")
     p.add_argument(
@@ -192,6 +198,12 @@ def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict]
 
 
 def run(args) -> dict:
+    if args.touch is not None:
+        from gnochi_core.copilot.touch import label_names, parse_touch
+
+        if args.touch not in label_names():
+            parse_touch(args.touch)  # a bad region fails here, before anything is loaded
+        args.refine = True
     if str(args.pose).lower().endswith(".bvh"):
         return _run_bvh(args)
     if args.frame is not None or args.frames is not None:
@@ -209,7 +221,7 @@ def run(args) -> dict:
     t0 = time.perf_counter()
     cp = Copilot.from_files(body=args.body, weights=args.weights)
     reactions = cp.generate(
-        pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine
+        pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine, touch=args.touch
     )
     seconds = time.perf_counter() - t0
     plan.prepare(_sample_names(len(reactions), args.png))
@@ -275,7 +287,12 @@ def _run_bvh(args) -> dict:
         out.mkdir(parents=True, exist_ok=True)
         t1 = time.perf_counter()
         reactions = cp.generate(
-            pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine
+            pose_c,
+            n=args.samples,
+            seed=args.seed,
+            fix=args.fix,
+            refine=args.refine,
+            touch=args.touch,
         )
         seconds = time.perf_counter() - t1
         write_pose(out / "conditioning.json", pose_c)
