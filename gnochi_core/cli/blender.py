@@ -158,6 +158,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         description="build the Blender 4.2+ extension zip (gnochi_copilot)",
     )
     b.add_argument("--out", required=True, type=Path, metavar="DIR", help="folder for the zip")
+    b.add_argument(
+        "--overwrite", action="store_true", help="replace a zip of the same version in DIR"
+    )
     add_json_flag(b)
     bt = sub.add_parser(
         "batch",
@@ -279,7 +282,7 @@ def run(args) -> dict:
     if args.blender_verb == "build-extension":
         from gnochi_core.cli.blender_build import build_extension
 
-        r = build_extension(args.out)
+        r = build_extension(args.out, overwrite=args.overwrite)
         return {
             "zip": str(r.zip),
             "wheel": r.wheel,

@@ -34,6 +34,8 @@ __all__ = [
     "build_extension",
 ]
 
+from gnochi_core.util.outputs import check_output_file
+
 log = logging.getLogger(__name__)
 
 EXTENSION_ID = "gnochi_copilot"
@@ -236,11 +238,12 @@ def _zip_add(z: zipfile.ZipFile, name: str, data: bytes) -> None:
     z.writestr(info, data)
 
 
-def build_extension(out_dir: str | Path) -> BuildResult:
+def build_extension(out_dir: str | Path, overwrite: bool = False) -> BuildResult:
     """Build `out_dir/gnochi_copilot-<version>.zip`, installable in Blender 4.2+ as is.
 
-    The zip is written through a temp file and a rename; an older zip of the same version in
-    `out_dir` is replaced. Returns a `BuildResult`.
+    The zip is written through a temp file and a rename. An existing zip of the same version
+    in `out_dir` is replaced only with `overwrite` (FileExistsError otherwise, before any
+    work). Returns a `BuildResult`.
     """
     root = source_root()
     addon = root / "blender_addon"
@@ -249,8 +252,9 @@ def build_extension(out_dir: str | Path) -> BuildResult:
     if missing:
         raise FileNotFoundError(f"{addon} lacks {', '.join(missing)}")
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / f"{EXTENSION_ID}-{version}.zip"
+    check_output_file(target, flag="--out", overwrite=overwrite)
+    out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="gnochi_ext_") as tmp:
         wheel = build_wheel(Path(tmp) / "wheels", root)
         weights = _check_wheel(wheel, root)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,6 +114,14 @@ def test_build_extension_verb(tmp_path, capsys):
     with zipfile.ZipFile(out["zip"]) as z:
         assert z.testzip() is None
         assert f"wheels/{out['wheel']}" in z.namelist()
+    before = Path(out["zip"]).read_bytes()
+    # a zip of the same version is replaced only with --overwrite, refused before any work
+    assert main(["blender", "build-extension", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--overwrite" in err and out["zip"] in err and "Traceback" not in err
+    assert Path(out["zip"]).read_bytes() == before
+    assert main(["blender", "build-extension", "--out", str(tmp_path), "--overwrite"]) == 0
+    assert zipfile.is_zipfile(out["zip"])
 
 
 def test_smooth_poses():
