@@ -1,10 +1,14 @@
-"""`gnochi eval [--weights W] --data D [--ood O] [--json] [--markdown M]`: the paper's Table 1.
+"""`gnochi eval [--weights W] [--data D | --no-id] [--ood O] [--refine] [--json] [--markdown M]`: the paper's Table 1.
 
 Rows: every variant whose weights are in W (default: the shipped weights, variants b and d):
-a = W/cvae_a.npz, b = W/cvae.npz, c = W/cvae_c.npz, d = W/cvae.npz + W/capfix.npz.
-ID: conditioning poses from D's test split; OOD: --ood (pose files, a folder, a data set,
-'examples' = the shipped example poses perturbed (default), or 'prior' = prior samples).
+a = W/cvae_a.npz, b = W/cvae.npz, c = W/cvae_c.npz, d = W/cvae.npz + W/capfix.npz; with
+--refine also "(d) + refine", d's samples after the Copilot's exact refine.
+ID: conditioning poses from D's test split (--no-id skips them, and then D is optional);
+OOD: --ood ('real' = the shipped CMU poses, all of them, unperturbed (default); 'examples' =
+the shipped example poses perturbed; 'prior' = prior samples; pose files, a folder, a data set).
 The prior energy uses the official VPoser when $GNOCHI_VPOSER_PATH is set, else W/prior.npz.
+--per-sample F writes each sample's exact Inter, IoU and contact (per row, in pose-major
+order) and the OOD pose names to F.
 """
 
 from __future__ import annotations
@@ -18,17 +22,31 @@ log = logging.getLogger(__name__)
 
 def add_arguments(p):
     p.add_argument("--weights", type=Path, help="weights folder (default: the shipped weights)")
-    p.add_argument("--data", required=True, type=Path, help="data set folder; its test split is ID")
+    p.add_argument(
+        "--data", type=Path, help="data set folder; its test split is ID (optional with --no-id)"
+    )
     p.add_argument(
         "--ood",
-        help="OOD poses: a pose file or folder, a data set, 'examples' (default) or 'prior'",
+        help="OOD poses: 'real' (default), 'examples', 'prior', a pose file or "
+        "folder, or a data set",
     )
     p.add_argument("--no-ood", action="store_true", help="skip the OOD rows")
+    p.add_argument("--no-id", action="store_true", help="skip the ID rows (no data set needed)")
     p.add_argument(
         "--variants", default="a,b,c,d", help="comma-separated subset of a,b,c,d (those present)"
     )
+    p.add_argument(
+        "--refine",
+        action="store_true",
+        help="add the row (d) + refine: d's samples after the Copilot's exact refine",
+    )
     p.add_argument("--id-poses", type=int, default=100)
-    p.add_argument("--ood-poses", type=int, default=70)
+    p.add_argument(
+        "--ood-poses",
+        type=int,
+        default=None,
+        help="OOD poses (default: all 168 real poses; 70 for the other sets, repeats perturbed)",
+    )
     p.add_argument("--samples", type=int, default=10, help="generations per conditioning pose")
     p.add_argument("--rec-pairs", type=int, default=2000, help="ID test pairs for L_rec, E_r, E_t")
     p.add_argument("--seed", type=int, default=0)
@@ -36,6 +54,7 @@ def add_arguments(p):
         "--prior", help="pose prior for the energy: 'open' (W/prior.npz), 'vposer', or a file"
     )
     p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
+    p.add_argument("--per-sample", type=Path, help="also write the per-sample checks (JSON) here")
     p.add_argument(
         "--workers",
         type=int,
@@ -59,13 +78,17 @@ def run(args) -> dict:
     from gnochi_core.models.loader import load_models, variant_file
     from gnochi_core.models.prior import VPOSER_ENV, load_prior
     from gnochi_core.models.weights_io import default_weights_dir
-    from gnochi_core.util.files import atomic_write_text
+    from gnochi_core.util.files import atomic_write_json, atomic_write_text
 
     if args.workers < 0:
         raise ValueError("--workers must be >= 0")
     for k in ("id_poses", "ood_poses", "samples", "rec_pairs"):
-        if getattr(args, k) < 1:
+        if getattr(args, k) is not None and getattr(args, k) < 1:
             raise ValueError(f"--{k.replace('_', '-')} must be >= 1")
+    if args.no_id and args.no_ood:
+        raise ValueError("--no-id and --no-ood leave nothing to evaluate")
+    if args.data is None and not args.no_id:
+        raise ValueError("--data is required for the ID rows; pass --no-id for the OOD rows alone")
     wanted = [v.strip() for v in args.variants.split(",") if v.strip()]
     for v in wanted:
         variant_file(v)
@@ -82,14 +105,24 @@ def run(args) -> dict:
             f"{folder}: no weights for variants {','.join(wanted)} (expected "
             "cvae.npz, cvae_a.npz, cvae_c.npz, capfix.npz)"
         )
-    test = load_dataset(args.data, "test")
-    if len(test) == 0:
-        raise ValueError(f"{args.data}: the test split is empty")
+    test = None
+    if not args.no_id:
+        test = load_dataset(args.data, "test")
+        if len(test) == 0:
+            raise ValueError(f"{args.data}: the test split is empty")
     import os
 
     from gnochi_core.body.registry import load_body_data
 
-    body_spec = test.manifest.get("body", "open")
+    body_spec = test.manifest.get("body", "open") if test is not None else "open"
+    if args.refine and "d" not in variants:
+        raise ValueError(
+            "--refine refines variant d: include d in --variants (it needs capfix.npz)"
+        )
+    if args.refine and body_spec != "open":
+        raise ValueError(
+            f"--refine uses the shipped open-body part SDF; the data set's body is {body_spec!r}"
+        )
     body = Body(load_body_data(body_spec))
     prior_spec = args.prior or ("vposer" if os.environ.get(VPOSER_ENV, "").strip() else "open")
     if prior_spec == "open":
@@ -106,25 +139,66 @@ def run(args) -> dict:
         rec_pairs=args.rec_pairs,
         seed=args.seed,
     )
-    ood_aa, ood_desc = (None, None)
+    ood_aa, ood_desc, ood_names = (None, None, None)
     if not args.no_ood:
-        ood_aa, ood_desc = ood_conditioning(
+        ood_aa, ood_desc, ood_names = ood_conditioning(
             args.ood, cfg.ood_poses, cfg.seed, cfg.ood_noise, next(iter(variants.values())).prior
         )
+    refine = ExactRefine(str(folder)) if args.refine else None
     t0 = time.perf_counter()
     with PairChecker(body_spec, args.workers) as checker:
-        result = evaluate(variants, test, ood_aa, body, energy_prior, cfg, checker)
+        result = evaluate(variants, test, ood_aa, body, energy_prior, cfg, checker, refine)
+    samples = result.pop("samples")
     result["meta"] = {
         "weights": str(folder),
-        "data": str(args.data),
+        "data": None if test is None else str(args.data),
         "ood": ood_desc,
+        "ood_set": None if args.no_ood else (args.ood or "real"),
+        "ood_names": ood_names,
         "prior": None if energy_prior is None else energy_prior.config.source,
         "seconds": round(time.perf_counter() - t0, 1),
     }
     if args.markdown:
         atomic_write_text(args.markdown, table_markdown(result))
         result["meta"]["markdown"] = str(args.markdown)
+    if args.per_sample:
+        atomic_write_json(
+            args.per_sample,
+            {
+                "format": PER_SAMPLE_FORMAT,
+                "config": result["config"],
+                "ood_names": ood_names,
+                "samples": samples,
+            },
+        )
+        result["meta"]["per_sample"] = str(args.per_sample)
     return result
+
+
+PER_SAMPLE_FORMAT = "gnochi-eval-samples/1"
+
+
+class ExactRefine:
+    """refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r): `Copilot.refine` of R against C (the exact
+    refine of `generate --refine`), for `evaluate`'s (d) + refine row. Picklable: each process
+    builds its Copilot (open body, the weights folder's variant d) on first use."""
+
+    def __init__(self, weights: str):
+        self.weights = weights
+        self._cp = None
+
+    def __getstate__(self):
+        return {"weights": self.weights, "_cp": None}
+
+    def __call__(self, aa_c, t_c, aa_r, t_r):
+        from gnochi_core.pose import Pose
+
+        if self._cp is None:
+            from gnochi_core.copilot.copilot import Copilot
+
+            self._cp = Copilot.from_files("open", self.weights, "d")
+        pose_r, _ = self._cp.refine(Pose(aa_c, t_c), Pose(aa_r, t_r))
+        return pose_r.axis_angle, pose_r.transl
 
 
 def format_text(r: dict) -> str:

@@ -1,7 +1,8 @@
-"""The paper's Table 1 (§5): reconstruction, collision, plausibility and diversity per variant.
+"""The paper's Table 1 (5): reconstruction, collision, plausibility and diversity per variant.
 
 Rows are the variants found in a weights folder (`loader.VARIANT_FILES`): a, b, c (cVAE
-alone) and d (cVAE b + CapFix). Columns (the eval JSON keys of docs/contracts.md):
+alone) and d (cVAE b + CapFix). Columns (the `eval` JSON keys of docs/contracts.md, "CLI
+verbs"; their definitions are under "Metrics"):
 
 - ``l_rec_e3``: L_rec x 10³, mean squared vertex error (m², mean over vertices and
   coordinates) of R's posed mesh in C-relative coordinates, decoded from the encoder posterior
@@ -11,11 +12,16 @@ alone) and d (cVAE b + CapFix). Columns (the eval JSON keys of docs/contracts.md
   with its conditioning body: intersection volume (cm³), IoU x 10³, share in contact
 - ``prior_energy``: the pose prior's energy of the generated R (21 body joints)
 - ``diversity_m``: mean pairwise vertex distance among the N samples of one conditioning pose
+- OOD rows also: ``inside_rate``, the share of samples with Inter > `INSIDE_CM3` (R standing
+  inside C), and ``conditioning_prior_energy``, the prior energy of the conditioning poses
+  themselves (the same in every row: the scale the reactions' energy compares with)
 
 ID: `id_poses` conditioning poses (person A of the test split's base pairs first), `samples`
-each, z ~ N(0, I); OOD: `ood_poses` single-person poses not in training, `samples` each. The
-same latents are used for every variant. OOD rows have no ground truth: their L_rec, E_r and
-E_t are None.
+each, z ~ N(0, I); OOD: single-person poses not in training (`ood_conditioning`; default the
+shipped real CMU poses), `samples` each. The same latents are used for every variant, and the
+OOD latents do not depend on whether the ID rows are evaluated. OOD rows have no ground truth:
+their L_rec, E_r and E_t are None. With a `refine` function, a row ``d_refine`` evaluates the
+samples of d after that function (the Copilot's exact refine, injected by `gnochi eval`).
 """
 
 from __future__ import annotations
@@ -29,36 +35,38 @@ import numpy as np
 
 from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import matrix_to_axis_angle
-
-from .features import pair_features, to_6d
-from .npnn import rot6d_to_matrix
+from gnochi_core.models.features import pair_features, to_6d
+from gnochi_core.models.npnn import rot6d_to_matrix
 
 log = logging.getLogger("gnochi.eval")
 
 VARIANTS = ("a", "b", "c", "d")
+REFINED = "d_refine"  # the row of d's samples after the exact refine
+ROWS = VARIANTS + (REFINED,)
 VARIANT_LABELS = {
     "a": ("cVAE (L_rec, L_KL)", "No"),
     "b": ("cVAE (L_rec, L_KL)", "Yes"),
     "c": ("cVAE (L_rec, L_KL, L_col)", "Yes"),
     "d": ("cVAE (L_rec, L_KL) + CapFix", "Yes"),
+    REFINED: ("cVAE (L_rec, L_KL) + CapFix + exact refine", "Yes"),
 }
-METRIC_KEYS = (
-    "l_rec_e3",
-    "e_r_e3",
-    "e_t_e3",
-    "inter_cm3",
-    "iou_e3",
-    "prior_energy",
-    "contact_rate",
-    "diversity_m",
-)
+ROW_NAMES = {REFINED: "(d) + refine:"}
+METRIC_KEYS = ("l_rec_e3", "e_r_e3", "e_t_e3", "inter_cm3", "iou_e3", "prior_energy",
+               "contact_rate", "diversity_m")  # fmt: skip
+OOD_KEYS = METRIC_KEYS + ("inside_rate", "conditioning_prior_energy")
+#: Inter (cm³) above which a sample counts as standing inside C (`inside_rate`)
+INSIDE_CM3 = 100.0
+#: OOD sets `ood_conditioning` knows by name; the first is the default
+OOD_SETS = ("real", "examples", "prior")
+#: poses of the named sets other than "real" when no count is given (repeats get noise)
+OOD_REPEAT_POSES = 70
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     id_poses: int = 100
     samples: int = 10
-    ood_poses: int = 70
+    ood_poses: int | None = None  # None: the whole real set, else OOD_REPEAT_POSES
     rec_pairs: int = 2000  # ID test pairs for L_rec / E_r / E_t (all when fewer)
     ood_noise: float = 0.1  # rad, per-joint noise that perturbs repeated OOD poses
     seed: int = 0
@@ -83,11 +91,21 @@ def _worker_init(body_spec) -> None:
     _WORKER["check"] = exact_check_fn()
 
 
-def _worker_run(chunk) -> list[dict]:
+def _worker_run(chunk, refine=None) -> list[dict]:
+    """Check each (aa_c, t_c, aa_r, t_r); with `refine`, R is first replaced by
+    refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r), and the result carries R as "aa_r", "t_r"."""
     from gnochi_core.pose import Pose
 
     body, check = _WORKER["body"], _WORKER["check"]
-    return [_keep(check(body, Pose(ac, tc), Pose(ar, tr))) for ac, tc, ar, tr in chunk]
+    out = []
+    for ac, tc, ar, tr in chunk:
+        if refine is not None:
+            ar, tr = refine(ac, tc, ar, tr)
+        r = _keep(check(body, Pose(ac, tc), Pose(ar, tr)))
+        if refine is not None:
+            r.update(aa_r=np.asarray(ar), t_r=np.asarray(tr))
+        out.append(r)
+    return out
 
 
 def _keep(r: dict) -> dict:
@@ -102,7 +120,9 @@ class PairChecker:
     """Exact checks of many (C, R) pose pairs, in this process or in `workers` processes.
 
     PairChecker(body_spec="open", workers=0, check=None): `check` replaces the exact check
-    (tests); `map(pairs)` takes (aa_c, t_c, aa_r, t_r) tuples and returns their dicts.
+    (tests); `map(pairs, refine=None)` takes (aa_c, t_c, aa_r, t_r) tuples and returns their
+    dicts. `refine` (picklable when workers > 1) runs on each pair in the worker, before its
+    check (`_worker_run`).
     """
 
     def __init__(self, body_spec="open", workers: int = 0, check=None):
@@ -123,12 +143,13 @@ class PairChecker:
             if check is not None:
                 _WORKER["check"] = check
 
-    def map(self, pairs: list) -> list[dict]:
+    def map(self, pairs: list, refine=None) -> list[dict]:
         if self._pool is None:
-            return _worker_run(pairs)
+            return _worker_run(pairs, refine)
         size = max(1, len(pairs) // (4 * self.workers))
         chunks = [pairs[i : i + size] for i in range(0, len(pairs), size)]
-        return [r for part in self._pool.map(_worker_run, chunks) for r in part]
+        parts = self._pool.map(_worker_run, chunks, [refine] * len(chunks))
+        return [r for part in parts for r in part]
 
     def close(self) -> None:
         if self._pool is not None:
@@ -181,26 +202,58 @@ def id_inputs(test_ds, p0, latent: int, cfg: EvalConfig):
     )
 
 
-def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple[np.ndarray, str]:
-    """(n, 24, 3) single-person OOD poses and a description.
+def ood_latents(n: int, latent: int, cfg: EvalConfig, id_poses: int | None = None) -> np.ndarray:
+    """(n, samples, latent) the OOD latents of `evaluate`: drawn from seed `cfg.seed` after the
+    ID latents of `id_poses` poses (default `cfg.id_poses`; the ID rows' count when they ran),
+    so a run without ID rows draws the same OOD latents as one with them."""
+    rng = np.random.default_rng(cfg.seed)
+    rng.standard_normal((cfg.id_poses if id_poses is None else id_poses, cfg.samples, latent))
+    return rng.standard_normal((n, cfg.samples, latent))
 
-    spec: None / "examples" (the shipped example poses), "prior" (prior samples), a pose file,
-    a folder of pose files (*.json, *.npz), or a data set folder (its people). Poses are taken
-    in order; when there are fewer than n, repeats get per-joint noise N(0, noise²).
+
+def ood_conditioning(
+    spec, n: int | None, seed: int, noise: float, prior=None
+) -> tuple[np.ndarray, str, list[str]]:
+    """(poses (n, 24, 3) axis-angle, a description, one name per pose): single-person OOD poses.
+
+    spec: None / "real" (the shipped CMU poses, `io.real_poses`), "examples" (the shipped
+    example poses), "prior" (prior samples), a pose file, a folder of pose files (*.json,
+    *.npz), or a data set folder (its people). The real set is never perturbed: n = None takes
+    all of it, a smaller n an evenly spaced subset (in name order), a larger n is refused. Other
+    sets are taken in order (n = None: OOD_REPEAT_POSES); when there are fewer than n poses,
+    repeats get per-joint noise N(0, noise²) and a "~k" suffix on their name.
     """
     from gnochi_core.io.posefile import read_pose
 
+    if n is not None and n < 1:
+        raise ValueError(f"the number of OOD poses must be >= 1, got {n}")
+    if spec is None or str(spec) == "real":
+        from gnochi_core.io.real_poses import load_real_poses
+
+        real = load_real_poses()
+        if n is not None and n > len(real):
+            raise ValueError(
+                f"--ood real has {len(real)} poses (never perturbed); got --ood-poses {n}"
+            )
+        k = len(real) if n is None else n
+        idx = np.unique(np.round(np.linspace(0, len(real) - 1, k)).astype(int))
+        names = [real[i][0] for i in idx]
+        poses = np.stack([real[i][1].axis_angle for i in idx]).astype(np.float64)
+        return poses, f"shipped real poses (CMU), {len(idx)} of {len(real)}", names
+    n = OOD_REPEAT_POSES if n is None else n
     rng = np.random.default_rng(seed + 7919)
-    if spec is None or str(spec) == "examples":
+    if str(spec) == "examples":
         from gnochi_core.io.examples import example_names, example_path
 
-        poses = np.stack([read_pose(example_path(k)).axis_angle for k in example_names()])
+        names = list(example_names())
+        poses = np.stack([read_pose(example_path(k)).axis_angle for k in names])
         desc = "shipped example poses, perturbed"
     elif str(spec) == "prior":
         if prior is None:
             raise ValueError("--ood prior needs a pose prior (prior.npz in the weights folder)")
         poses = np.zeros((n, 24, 3))
         poses[:, 1:22] = prior.sample(n, rng)
+        names = [f"prior_{i}" for i in range(n)]
         desc = "pose-prior samples"
     else:
         p = Path(spec)
@@ -209,25 +262,29 @@ def ood_conditioning(spec, n: int, seed: int, noise: float, prior=None) -> tuple
 
             ds = load_dataset(p)
             poses = np.concatenate([ds["a_axis_angle"], ds["b_axis_angle"]])
+            names = [f"a{i}" for i in range(len(ds))] + [f"b{i}" for i in range(len(ds))]
             desc = f"people of data set {p}"
         elif p.is_dir():
             files = sorted([*p.glob("*.json"), *p.glob("*.npz")])
             if not files:
                 raise FileNotFoundError(f"--ood {p}: no pose files (*.json, *.npz) in the folder")
             poses = np.stack([read_pose(f).axis_angle for f in files])
+            names = [f.stem for f in files]
             desc = f"pose files in {p}"
         elif p.is_file():
             poses = read_pose(p).axis_angle[None]
+            names = [p.stem]
             desc = f"pose file {p}"
         else:
             raise FileNotFoundError(
-                f"--ood {spec}: not a pose file, a folder, 'examples' or 'prior'"
+                f"--ood {spec}: not a pose file, a folder, or one of {', '.join(OOD_SETS)}"
             )
     k = len(poses)
     out = np.asarray(poses, np.float64)[np.arange(n) % k].copy()
     rep = np.arange(n) >= k
     out[rep, 1:] += rng.normal(scale=noise, size=(int(rep.sum()), 23, 3))
-    return out, desc
+    names = [names[i % k] + (f"~{i // k}" if i >= k else "") for i in range(n)]
+    return out, desc, names
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -264,35 +321,62 @@ def generation_metrics(
     energy_prior,
     checker: PairChecker,
     label: str = "",
+    refine=None,
 ) -> dict:
-    """theta_c_6d (P, 23, 6), latents (P, N, latent): collision, plausibility and diversity."""
+    """theta_c_6d (P, 23, 6), latents (P, N, latent): collision, plausibility and diversity.
+
+    refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r), when given, replaces each decoded R before
+    it is measured. The row also holds ``inside_rate`` and ``samples``: per sample, in
+    (pose, sample) order, its ``inter_cm3``, ``iou`` and ``contact``."""
     p0 = body.rest_joints()[0]
-    pairs, energy, div = [], [], []
+    pairs = []
     for i in range(len(theta_c_6d)):
         th, rot, tr = models.react(theta_c_6d[i], latents[i], fix=True)
         aa_r, t_r = reaction_pose(th, rot, tr, p0)
         aa_c, t_c = conditioning_pose(theta_c_6d[i], p0)
         pairs += [(aa_c, t_c, aa_r[k], t_r[k]) for k in range(len(aa_r))]
-        if energy_prior is not None:
-            energy.append(energy_prior.energy(aa_r[:, 1:22]))
-        vr = body.forward(aa_r, t_r).vertices  # (N, V, 3)
-        n = len(vr)
-        if n > 1:
+    t0 = time.perf_counter()
+    checks = checker.map(pairs, refine)
+    log.info(
+        "eval %s: %d %sexact checks in %.1f s",
+        label,
+        len(pairs),
+        "refines + " if refine is not None else "",
+        time.perf_counter() - t0,
+    )
+    P, N = latents.shape[:2]
+    if refine is not None:
+        aa_all = np.stack([r.pop("aa_r") for r in checks]).reshape(P, N, 24, 3)
+        t_all = np.stack([r.pop("t_r") for r in checks]).reshape(P, N, 3)
+    else:
+        aa_all = np.stack([q[2] for q in pairs]).reshape(P, N, 24, 3)
+        t_all = np.stack([q[3] for q in pairs]).reshape(P, N, 3)
+    energy = (
+        None if energy_prior is None else energy_prior.energy(aa_all.reshape(-1, 24, 3)[:, 1:22])
+    )
+    div = []
+    for i in range(P):
+        if N > 1:
+            vr = body.forward(aa_all[i], t_all[i]).vertices  # (N, V, 3)
             d = [
                 np.linalg.norm(vr[a] - vr[b], axis=-1).mean()
-                for a in range(n)
-                for b in range(a + 1, n)
+                for a in range(N)
+                for b in range(a + 1, N)
             ]
             div.append(float(np.mean(d)))
-    t0 = time.perf_counter()
-    checks = checker.map(pairs)
-    log.info("eval %s: %d exact checks in %.1f s", label, len(pairs), time.perf_counter() - t0)
+    inter = np.array([r["inter_cm3"] for r in checks], np.float64)
     return {
-        "inter_cm3": float(np.mean([r["inter_cm3"] for r in checks])),
+        "inter_cm3": float(inter.mean()),
         "iou_e3": 1e3 * float(np.mean([r["iou"] for r in checks])),
-        "prior_energy": float(np.mean(np.concatenate(energy))) if energy else None,
+        "prior_energy": None if energy is None else float(np.mean(energy)),
         "contact_rate": float(np.mean([r["contact"] for r in checks])),
         "diversity_m": float(np.mean(div)) if div else None,
+        "inside_rate": float(np.mean(inter > INSIDE_CM3)),
+        "samples": {
+            "inter_cm3": inter.tolist(),
+            "iou": [r["iou"] for r in checks],
+            "contact": [bool(r["contact"]) for r in checks],
+        },
     }
 
 
@@ -304,35 +388,61 @@ def evaluate(
     energy_prior,
     cfg: EvalConfig = EvalConfig(),
     checker: PairChecker | None = None,
+    refine=None,
 ) -> dict:
-    """Table 1 for `variants` ({name: loader.Models}). Returns the eval JSON layout.
+    """Table 1 for `variants` ({name: loader.Models}). Returns the eval JSON layout, plus
+    ``samples``: {"id"|"ood": {row: per-sample inter_cm3, iou, contact}}.
 
-    `checker` defaults to exact checks in this process on the data set's body."""
+    test_ds None: no ID rows (OOD only). refine: see `generation_metrics`; with variant d it
+    adds the row `REFINED` on the same samples. `checker` defaults to exact checks in this
+    process on the data set's body (the open body without a data set)."""
     if checker is None:
-        with PairChecker(test_ds.manifest.get("body", "open")) as c:
-            return evaluate(variants, test_ds, ood_aa, body, energy_prior, cfg, c)
+        spec = "open" if test_ds is None else test_ds.manifest.get("body", "open")
+        with PairChecker(spec) as c:
+            return evaluate(variants, test_ds, ood_aa, body, energy_prior, cfg, c, refine)
     if not variants:
         raise ValueError("no variants to evaluate")
+    if test_ds is None and ood_aa is None:
+        raise ValueError("nothing to evaluate: no ID data and no OOD poses")
     latent = next(iter(variants.values())).latent
     p0 = body.rest_joints()[0]
-    sel, f_id, z_id, rng = id_inputs(test_ds, p0, latent, cfg)
+    sel = np.zeros(0, int)
+    if test_ds is not None:
+        sel, f_id, z_id, _ = id_inputs(test_ds, p0, latent, cfg)
     out = {"id": {}, "ood": {}}
+    samples = {"id": {}, "ood": {}}
+    c_energy = None
     if ood_aa is not None:
         th_ood = to_6d(_matrix(ood_aa[:, 1:]))
-        z_ood = rng.standard_normal((len(ood_aa), cfg.samples, latent))
-    for name in VARIANTS:
-        if name not in variants:
-            continue
-        m = variants[name]
+        z_ood = ood_latents(len(ood_aa), latent, cfg, len(sel) if test_ds is not None else None)
+        if energy_prior is not None:
+            c_energy = float(np.mean(energy_prior.energy(np.asarray(ood_aa, np.float64)[:, 1:22])))
+    rows = [(n, n, None) for n in VARIANTS if n in variants]
+    if refine is not None and "d" in variants:
+        rows.append((REFINED, "d", refine))
+    for name, v, ref in rows:
+        m = variants[v]
         t0 = time.perf_counter()
-        row = reconstruction_metrics(m, test_ds, body, cfg)
-        row.update(
-            generation_metrics(m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id")
-        )
-        out["id"][name] = {k: row[k] for k in METRIC_KEYS}
+        if test_ds is not None:
+            row = (
+                {k: None for k in METRIC_KEYS}
+                if ref is not None
+                else reconstruction_metrics(m, test_ds, body, cfg)
+            )
+            row.update(
+                generation_metrics(
+                    m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id", ref
+                )
+            )
+            samples["id"][name] = row["samples"]
+            out["id"][name] = {k: row[k] for k in METRIC_KEYS}
         if ood_aa is not None:
-            row = generation_metrics(m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood")
-            out["ood"][name] = {k: row.get(k) for k in METRIC_KEYS}
+            row = generation_metrics(
+                m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood", ref
+            )
+            row["conditioning_prior_energy"] = c_energy
+            samples["ood"][name] = row["samples"]
+            out["ood"][name] = {k: row.get(k) for k in OOD_KEYS}
         log.info("eval %s: %.1f s", name, time.perf_counter() - t0)
     out["config"] = asdict(cfg)
     out["counts"] = {
@@ -341,6 +451,7 @@ def evaluate(
         "ood_poses": 0 if ood_aa is None else int(len(ood_aa)),
         "ood_samples": 0 if ood_aa is None else int(len(ood_aa) * cfg.samples),
     }
+    out["samples"] = samples
     return out
 
 
@@ -351,23 +462,19 @@ def _matrix(aa):
 
 
 # ----------------------------------------------------------------------------- tables
-_COLS = [
-    ("l_rec_e3", "L_rec×10³"),
-    ("e_r_e3", "E_r×10³"),
-    ("e_t_e3", "E_t×10³"),
-    ("inter_cm3", "Inter (cm³)"),
-    ("iou_e3", "IoU×10³"),
-    ("prior_energy", "Prior energy"),
-    ("contact_rate", "Contact"),
-    ("diversity_m", "Diversity (m)"),
+_COLS = [("l_rec_e3", "L_rec×10³"), ("e_r_e3", "E_r×10³"), ("e_t_e3", "E_t×10³"),
+         ("inter_cm3", "Inter (cm³)"), ("iou_e3", "IoU×10³"), ("prior_energy", "Prior energy"),
+         ("contact_rate", "Contact"), ("diversity_m", "Diversity (m)")]  # fmt: skip
+_OOD_COLS = [c for c in _COLS if c[0] not in ("l_rec_e3", "e_r_e3", "e_t_e3")] + [
+    ("inside_rate", f"Inside (>{INSIDE_CM3:.0f} cm³)"),
+    ("conditioning_prior_energy", "C prior energy"),
 ]
-_OOD_COLS = [c for c in _COLS if c[0] not in ("l_rec_e3", "e_r_e3", "e_t_e3")]
 
 
 def _fmt(v, key: str) -> str:
     if v is None:
         return "–"
-    if key == "contact_rate":
+    if key in ("contact_rate", "inside_rate"):
         return f"{100 * v:.1f}%"
     return f"{v:.3f}"
 
@@ -375,11 +482,14 @@ def _fmt(v, key: str) -> str:
 def table_rows(result: dict, split: str) -> list[list[str]]:
     cols = _COLS if split == "id" else _OOD_COLS
     rows = []
-    for name in VARIANTS:
+    for name in ROWS:
         if name in result.get(split, {}):
             label, aug = VARIANT_LABELS[name]
             r = result[split][name]
-            rows.append([f"({name}) {label}", aug] + [_fmt(r.get(k), k) for k, _ in cols])
+            rows.append(
+                [f"{ROW_NAMES.get(name, f'({name})')} {label}", aug]
+                + [_fmt(r.get(k), k) for k, _ in cols]
+            )
     return rows
 
 
@@ -404,10 +514,13 @@ def table_markdown(result: dict) -> str:
         parts.append("\n".join(lines))
     c = result.get("counts", {})
     if c:
-        parts.append(
-            f"ID: {c.get('id_poses')} conditioning poses × {result['config']['samples']} samples; "
-            f"OOD: {c.get('ood_poses')} poses × {result['config']['samples']} samples."
+        n, ood = result["config"]["samples"], result.get("meta", {}).get("ood")
+        said = (
+            [f"ID: {c['id_poses']} conditioning poses × {n} samples"] if c.get("id_poses") else []
         )
+        if c.get("ood_poses"):
+            said.append(f"OOD: {c['ood_poses']} poses × {n} samples" + (f" ({ood})" if ood else ""))
+        parts.append("; ".join(said) + ".")
     return "\n\n".join(parts) + "\n"
 
 
