@@ -109,3 +109,20 @@ def open_body_model(open_body):
     from gnochi_core.collision.resolver.body import BodyModel
 
     return BodyModel(open_body)
+
+
+try:  # the thread count torch starts with, restored after each test
+    import torch as _torch
+
+    _TORCH_THREADS = _torch.get_num_threads()
+except ImportError:
+    _torch = None
+
+
+@pytest.fixture(autouse=True)
+def _restore_torch_threads():
+    """Tests that train in-process set torch's global thread count (`set_threads`); restore
+    it after each test, so float32 comparisons later in the run see the default again."""
+    yield
+    if _torch is not None and _torch.get_num_threads() != _TORCH_THREADS:
+        _torch.set_num_threads(_TORCH_THREADS)
