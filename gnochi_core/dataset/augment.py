@@ -50,6 +50,7 @@ import numpy as np
 
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.body.skeleton import JOINT_NAMES, NUM_JOINTS
+from gnochi_core.collision.metrics.check import CONTACT_M, in_contact
 from gnochi_core.pose import Pose
 from gnochi_core.util.arrays import cols_max, cols_min, in_box
 
@@ -261,7 +262,7 @@ def check_contact(body, a: Pose, b: Pose, screened: dict | None = None) -> dict:
     dmin = float(min_surface_distance(V[0], c.faces, V[1], c.faces))
     if inter > 0:
         dmin = min(dmin, 0.0)
-    return {"inter_cm3": inter, "min_distance_m": dmin, "contact": bool(dmin <= 0.01 or inter > 0)}
+    return {"inter_cm3": inter, "min_distance_m": dmin, "contact": in_contact(dmin, inter)}
 
 
 check_contact.reuses_screen = True  # augment_item passes it the screen of the same poses
@@ -296,7 +297,7 @@ def surface_gap_lower_bound(va, vb, faces, within: float, used=None) -> float:
     return float(np.clip(np.min(m.data - ra[ia[m.row]] - rb[ib[m.col]]), 0.0, beyond))
 
 
-def screen_exact(body, a: Pose, b: Pose, within: float = 0.01) -> dict:
+def screen_exact(body, a: Pose, b: Pose, within: float = CONTACT_M) -> dict:
     """The cheap first look at a pair, on the same main skin as the exact check:
     {"inter_cm3" (the exact lattice volume), "gap_lower_m" (`surface_gap_lower_bound`, 0 when
     intersecting)}."""
@@ -385,7 +386,7 @@ class Stages:
 class FilterConfig:
     """The contact filter (paper 3.3) and when to run the resolver."""
 
-    max_min_distance_m: float = 0.01
+    max_min_distance_m: float = CONTACT_M
     max_inter_cm3: float = 1.0
     max_self_inter_cm3: float | None = None
     resolve_above_cm3: float = 0.0

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gnochi_core.collision.metrics.check import CONTACT_M
 from gnochi_core.dataset.augment import (
     PROJECTIONS,
     FilterConfig,
@@ -76,7 +77,7 @@ class WorkerSpec:
     filter: FilterConfig
     stages: Stages
     sources: dict
-    base_max_distance_m: float | None = 0.01
+    base_max_distance_m: float | None = CONTACT_M
 
 
 @dataclass

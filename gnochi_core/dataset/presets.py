@@ -28,6 +28,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+from gnochi_core.collision.metrics.check import CONTACT_M
 from gnochi_core.dataset.augment import PROJECTIONS, FilterConfig
 
 __all__ = ["BuildConfig", "PRESETS", "preset_names", "get_preset", "RESOLVERS", "CHECKS"]
@@ -57,7 +58,7 @@ class BuildConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     # base pairs farther apart than this (and not intersecting) are skipped with all their
     # variants: the paper's selection of Hi4D frames "at less than 1 cm"; None keeps them all
-    base_max_distance_m: float | None = 0.01
+    base_max_distance_m: float | None = CONTACT_M
     test_fraction: float = 0.24  # paper: 24 of 100 sequence groups held out
     shard_base_pairs: int = 25  # at most this many base pairs (one group) per shard
     synth: dict | None = (
