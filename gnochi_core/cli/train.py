@@ -1,7 +1,9 @@
-"""`gnochi train prior|cvae|capfix --data D --out W [--preset tiny|default] [--variant a|b|c|d]`.
+"""`gnochi train prior|cvae|capfix --data D --out W [--preset tiny|default] [--variant a|b|c|d|e]`.
 
 Writes into the folder W: ``prior.npz``; ``cvae.npz`` (variant b, also the cVAE of d),
-``cvae_a.npz`` or ``cvae_c.npz``; ``capfix.npz`` (variant d, on top of W/cvae.npz). Next to each:
+``cvae_a.npz``, ``cvae_c.npz`` or ``cvae_e.npz`` (e: conditioned on the interaction label);
+``capfix.npz`` (variant d, on top of W/cvae.npz) or ``capfix_e.npz`` (variant e, on top of
+W/cvae_e.npz). Next to each:
 a resumable checkpoint ``*.ckpt.pt`` (``--resume``) and the loss curve ``*_loss.png``.
 Progress goes to stderr. Needs the ``[train]`` extra (torch).
 
@@ -35,9 +37,10 @@ def add_arguments(p):
     )
     p.add_argument(
         "--variant",
-        choices=("a", "b", "c", "d"),
-        help="cvae: a (base pairs only), b (augmented; default), c (augmented + L_col); "
-        "d trains b. capfix: d (the only one)",
+        choices=("a", "b", "c", "d", "e"),
+        help="cvae: a (base pairs only), b (augmented; default), c (augmented + L_col), "
+        "e (augmented + interaction labels); d trains b. capfix: d (on cvae.npz; default) "
+        "or e (on cvae_e.npz)",
     )
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument(
@@ -63,7 +66,11 @@ def add_arguments(p):
         help="cvae: override λ_KL (the default preset's value is docs/results.md's choice)",
     )
     p.add_argument("--body", help="body spec (default: the data set's body)")
-    p.add_argument("--cvae", type=Path, help="capfix: the cVAE to fix (default OUT/cvae.npz)")
+    p.add_argument(
+        "--cvae",
+        type=Path,
+        help="capfix: the cVAE to fix (default OUT/cvae.npz, or OUT/cvae_e.npz for --variant e)",
+    )
     p.add_argument("--prior", type=Path, help="capfix: the pose prior (default OUT/prior.npz)")
 
 
@@ -97,10 +104,17 @@ def check_stage_outputs(args, name: str, inputs) -> list[Path]:
 def _inputs(args) -> list[Path]:
     files = [args.data / "manifest.json", *sorted(Path(args.data).glob("shard-*.npz"))]
     if args.stage == "capfix":
-        files += [args.cvae or args.out / "cvae.npz", args.prior or args.out / "prior.npz"]
+        files += [_capfix_cvae(args), args.prior or args.out / "prior.npz"]
     if args.body not in (None, "open", "smpl"):
         files.append(Path(args.body))
     return files
+
+
+def _capfix_cvae(args) -> Path:
+    """The cVAE CapFix trains on: --cvae, else the variant's file in --out."""
+    from gnochi_core.models.loader import variant_file
+
+    return args.cvae or args.out / variant_file(args.variant or "d")
 
 
 def _drop_stale_png(result: dict, existing: list[Path]) -> dict:
@@ -160,18 +174,22 @@ def run(args) -> dict:
         existing = check_stage_outputs(args, variant_file(variant)[:-4], _inputs(args))
         result = train_cvae(args.data, args.out, cfg, args.resume, args.body)
         return _drop_stale_png(result, existing)
-    if args.variant not in (None, "d"):
-        raise ValueError(f"CapFix is variant d only (b + CapFix), got --variant {args.variant}")
+    if args.variant not in (None, "d", "e"):
+        raise ValueError(
+            f"CapFix is variant d (on cvae.npz) or e (on cvae_e.npz), got --variant {args.variant}"
+        )
+    from gnochi_core.models.loader import capfix_file
     from gnochi_core.models.train.capfix import train_capfix
 
-    existing = check_stage_outputs(args, "capfix", _inputs(args))
+    cvae = _capfix_cvae(args)
+    existing = check_stage_outputs(args, capfix_file(cvae.name)[:-4], _inputs(args))
     result = train_capfix(
         args.data,
         args.out,
         preset("capfix", args.preset, **overrides),
         args.resume,
         args.body,
-        args.cvae,
+        cvae,
         args.prior,
     )
     return _drop_stale_png(result, existing)

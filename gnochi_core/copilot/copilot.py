@@ -15,13 +15,24 @@ with contact targets (``touch=``: a label, "left_shoulder_top:right_palm", pairs
 then brings R into those contacts, still valid, or says per target why not
 (`contact_refine.TouchRefiner`).
 
+Interactions: weights with an interaction vocabulary (variant e) decode R for a chosen label
+(``interaction="hug"``; `interactions` lists them). "any" lets the copilot choose: with
+``any_mode="classifier"`` (the default) each sample draws its label from the cVAE's
+p(label | θ_C), so samples stay in one interaction's placement each instead of averaging
+several; ``"token"`` decodes with the "any" slot the training's label dropout taught. With a
+label and the refine, the refine also brings R into the label's declared contacts (as
+``touch=label`` does), unless ``touch`` names other targets.
+
 Determinism: z comes from ``numpy.random.default_rng(seed)`` (PCG64, the same stream on every
-machine), and the networks are plain float32 numpy, so one (pose_c, seed) gives one answer.
+machine), the labels drawn for "any" from a second stream of the same seed (so z is the same
+with or without labels), and the networks are plain float32 numpy, so one (pose_c, seed) gives
+one answer.
 """
 
 from __future__ import annotations
 
 import logging
+import zlib
 
 import numpy as np
 
@@ -36,6 +47,8 @@ from gnochi_core.util.memo import once
 log = logging.getLogger(__name__)
 
 MAX_SAMPLES = 1000
+ANY = "any"
+ANY_MODES = ("classifier", "token")
 
 
 def _rot6d(mat: np.ndarray) -> np.ndarray:
@@ -83,9 +96,12 @@ def slerp(z_a: np.ndarray, z_b: np.ndarray, t: float) -> np.ndarray:
 class Copilot:
     """Reaction generation for one body model and one set of weights."""
 
-    def __init__(self, body: Body, models, *, part_sdf=None):
+    def __init__(self, body: Body, models, *, part_sdf=None, any_mode: str = "classifier"):
+        if any_mode not in ANY_MODES:
+            raise ValueError(f"any_mode must be one of {ANY_MODES}, got {any_mode!r}")
         self.body = body
         self.models = models
+        self.any_mode = any_mode
         self._part_sdf = part_sdf
         self._rest_pelvis = body.rest_joints()[0]
         self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
@@ -110,6 +126,35 @@ class Copilot:
     @property
     def latent(self) -> int:
         return int(self.models.latent)
+
+    def interactions(self) -> list[str]:
+        """The interactions these weights can be asked for: "any", then the labels (empty
+        of labels for weights that are not label-conditioned)."""
+        return [ANY, *self.models.labels]
+
+    def interaction_docs(self) -> dict[str, str]:
+        """{label: the archetype's one-line description} for `interactions` (tooltips)."""
+        from gnochi_core.synth.spec import load_archetypes
+
+        arch = load_archetypes()
+        docs = {ANY: "Let the copilot choose the interaction from the pose"}
+        for name in self.models.labels:
+            docs[name] = arch[name].doc if name in arch else name
+        return docs
+
+    def check_interaction(self, interaction) -> str:
+        """`interaction` if these weights know it, else a ValueError listing the valid ones."""
+        valid = self.interactions()
+        if not isinstance(interaction, str) or interaction not in valid:
+            extra = (
+                ""
+                if len(valid) > 1
+                else " (these weights are not label-conditioned: train variant e for labels)"
+            )
+            raise ValueError(
+                f"unknown interaction {interaction!r}; valid: {', '.join(valid)}{extra}"
+            )
+        return interaction
 
     @property
     def part_sdf(self):
@@ -141,14 +186,17 @@ class Copilot:
         refine: bool = False,
         touch=None,
         c_role: str = "auto",
+        interaction: str = ANY,
     ) -> list[Reaction]:
         """n reactions to `pose_c` (world). The same (pose_c, seed) gives the same reactions.
 
         touch: contact targets the refine brings R into (needs refine=True): an interaction
         label, "C_REGION:R_REGION[,...]", (c_region, r_region) pairs or `ContactTarget`s
-        (`contact_targets`); c_role: how a label's persons map onto C ("a", "b", "auto")."""
+        (`contact_targets`); c_role: how a label's persons map onto C ("a", "b", "auto").
+        interaction: "any" or a label of `interactions` (see the module docstring)."""
         z = self.sample_latents(n, seed)
-        return self._react(_check_pose(pose_c), z, fix, refine, touch, c_role)
+        rng = np.random.default_rng([int(seed), 1])
+        return self._react(_check_pose(pose_c), z, fix, refine, touch, c_role, interaction, rng)
 
     def decode(
         self,
@@ -158,12 +206,14 @@ class Copilot:
         refine: bool = False,
         touch=None,
         c_role: str = "auto",
+        interaction: str = ANY,
     ) -> Reaction:
-        """The reaction for one latent z (latent,): the Blender slider's path."""
+        """The reaction for one latent z (latent,): the Blender slider's path. Pass the
+        reaction's own `interaction` to decode it again; "any" draws a label from z."""
         z = np.asarray(z, dtype=np.float64)
         if z.shape != (self.latent,):
             raise ValueError(f"z must have shape ({self.latent},), got {z.shape}")
-        return self.decode_many(pose_c, z[None], fix, refine, touch, c_role)[0]
+        return self.decode_many(pose_c, z[None], fix, refine, touch, c_role, interaction)[0]
 
     def decode_many(
         self,
@@ -173,11 +223,13 @@ class Copilot:
         refine: bool = False,
         touch=None,
         c_role: str = "auto",
+        interaction: str = ANY,
     ) -> list[Reaction]:
         """The reactions for latents Z (n, latent), in order (reaction i has index i).
 
         The batch form of `decode`, for latents chosen elsewhere (an evaluation's fixed draws,
-        a row of slider stops): one network pass for all n, then the refine per reaction."""
+        a row of slider stops): one network pass for all n, then the refine per reaction.
+        With "any", labels are drawn from a stream seeded by the latents' bytes."""
         Z = np.asarray(Z, dtype=np.float64)
         if Z.ndim != 2 or Z.shape[1] != self.latent:
             raise ValueError(
@@ -186,18 +238,32 @@ class Copilot:
         _check_n(len(Z))
         if not np.isfinite(Z).all():
             raise ValueError("z contains NaN or inf")
-        return self._react(_check_pose(pose_c), Z, fix, refine, touch, c_role)
+        rng = np.random.default_rng(zlib.crc32(Z.tobytes()))
+        return self._react(_check_pose(pose_c), Z, fix, refine, touch, c_role, interaction, rng)
 
-    def decode_poses(self, pose_c: Pose, z, fix: bool = True):
-        """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3))."""
+    def choose_labels(self, pose_c: Pose, n: int, interaction: str = ANY, rng=None) -> list[str]:
+        """The label each of n samples decodes with: `interaction` itself, or for "any" with
+        `any_mode` "classifier", draws from p(label | θ_C) (`rng`: a numpy Generator).
+        Weights without labels give "any" throughout."""
+        interaction = self.check_interaction(interaction)
+        labels = self.models.labels
+        if interaction != ANY or not labels or self.any_mode == "token":
+            return [interaction] * n
+        theta_c, _ = self._theta_c(_check_pose(pose_c))
+        p = self.models.decoder.label_probs(theta_c)
+        rng = rng if rng is not None else np.random.default_rng(0)
+        return [labels[i] for i in rng.choice(len(labels), size=n, p=p)]
+
+    def decode_poses(self, pose_c: Pose, z, fix: bool = True, labels=None):
+        """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3)).
+
+        labels: one label name per latent (or one for all; None: "any"), for labelled weights."""
         pose_c = _check_pose(pose_c)
         z = np.atleast_2d(np.asarray(z, dtype=np.float64))
-        key = pose_c.axis_angle.tobytes()
-        if self._theta_c_cache[0] != key:  # the slider re-decodes one C many times
-            mats = axis_angle_to_matrix(pose_c.axis_angle)
-            self._theta_c_cache = (key, (_rot6d(mats[1:]), mats[0]))
-        theta_c, rot_c = self._theta_c_cache[1]
-        theta, rot, transl = self.models.react(theta_c, z, fix=fix)
+        theta_c, rot_c = self._theta_c(pose_c)
+        theta, rot, transl = self.models.react(
+            theta_c, z, fix=fix, label=self._onehot(labels, len(z))
+        )
         n = z.shape[0]
         # one 6D -> matrix -> axis-angle pass over all 24 joints (the slider's hot path)
         mats = _from_6d(
@@ -211,6 +277,30 @@ class Copilot:
             self._rest_pelvis,
         )
         return matrix_to_axis_angle(mats), transl_w
+
+    def _theta_c(self, pose_c: Pose):
+        """(θ_C 6D (23, 6), C's root rotation (3, 3)), cached for the last C."""
+        key = pose_c.axis_angle.tobytes()
+        if self._theta_c_cache[0] != key:  # the slider re-decodes one C many times
+            mats = axis_angle_to_matrix(pose_c.axis_angle)
+            self._theta_c_cache = (key, (_rot6d(mats[1:]), mats[0]))
+        return self._theta_c_cache[1]
+
+    def _onehot(self, labels, n: int):
+        """The decoder's label input for `labels` (None / a name / n names), or None."""
+        vocab = self.models.labels
+        if labels is None:
+            return None
+        names = [labels] * n if isinstance(labels, str) else list(labels)
+        if len(names) != n:
+            raise ValueError(f"got {len(names)} labels for {n} latents")
+        for name in set(names):
+            self.check_interaction(name)
+        if not vocab:
+            return None
+        from gnochi_core.models.cvae import label_index, label_onehot
+
+        return label_onehot(vocab, [label_index(vocab, x) for x in names])
 
     def refine(
         self,
@@ -235,7 +325,7 @@ class Copilot:
             or max_steps < 0
         ):
             raise ValueError(f"max_steps must be a non-negative integer or None, got {max_steps!r}")
-        alts = None if touch is None else self.contact_targets(touch, c_role)
+        alts = None if touch is None else [self.contact_targets(touch, c_role)]
         aa, t, info = self._refine(
             pose_c, pose_r.axis_angle[None], pose_r.transl[None], max_steps, alts
         )
@@ -266,14 +356,25 @@ class Copilot:
 
     # ------------------------------------------------------------------ internals
     def _react(
-        self, pose_c: Pose, z: np.ndarray, fix: bool, refine: bool, touch=None, c_role="auto"
+        self,
+        pose_c: Pose,
+        z: np.ndarray,
+        fix: bool,
+        refine: bool,
+        touch=None,
+        c_role="auto",
+        interaction: str = ANY,
+        rng=None,
     ) -> list[Reaction]:
+        labels = self.choose_labels(pose_c, len(z), interaction, rng)
         alts = None
         if touch is not None:
             if not refine:
                 raise ValueError("touch targets are made by the refine: pass refine=True")
-            alts = self.contact_targets(touch, c_role)
-        aa_r, tr = self.decode_poses(pose_c, z, fix=fix)
+            alts = [self.contact_targets(touch, c_role)] * len(z)
+        elif refine and interaction != ANY:
+            alts = [self.contact_targets(interaction, c_role)] * len(z)
+        aa_r, tr = self.decode_poses(pose_c, z, fix=fix, labels=labels)
         infos = [{} for _ in range(len(z))]
         if refine:
             aa_r, tr, infos = self._refine(pose_c, aa_r, tr, None, alts)
@@ -287,6 +388,7 @@ class Copilot:
                 prior_energy=energy,
                 info=infos[i],
                 diag_fn=measure,
+                interaction=labels[i],
             )
             for i in range(len(z))
         ]
@@ -313,6 +415,7 @@ class Copilot:
         max_steps: int | None = None,
         alternatives=None,
     ):
+        """Refine each R; alternatives: None, or per reaction its touch readings (or None)."""
         from gnochi_core.copilot.refine import Refiner
 
         ref = Refiner(self.body, self.part_sdf, self.skin_faces, pose_c, max_steps)
@@ -323,7 +426,10 @@ class Copilot:
 
             energy = None if self.models.prior is None else self.prior_energy
             tref = TouchRefiner(ref, self.touch_model, self.regions, self.limits, energy=energy)
-            out = [tref.run(a, t, alternatives) for a, t in zip(aa_r, tr)]
+            out = [
+                ref.run(a, t) if alt is None else tref.run(a, t, alt)
+                for a, t, alt in zip(aa_r, tr, alternatives)
+            ]
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), [o[2] for o in out]
 
     @property

@@ -9,7 +9,8 @@ from gnochi_core.pose import Pose
 
 
 class Reaction:
-    """One proposal: R's world `pose`, its latent `z` (latent,), and diagnostics.
+    """One proposal: R's world `pose`, its latent `z` (latent,), the `interaction` label it
+    was decoded with ("any" for weights without labels), and diagnostics.
 
     `prior_energy` and the contact diagnostics (`min_distance_m`, `contact`, `inter_cm3`,
     `iou`, fast numpy estimates from `collision.metrics.estimate`) are computed on first
@@ -17,7 +18,7 @@ class Reaction:
     light.
     """
 
-    __slots__ = ("index", "z", "pose", "info", "_energy", "_diag", "_diag_fn")
+    __slots__ = ("index", "z", "pose", "info", "interaction", "_energy", "_diag", "_diag_fn")
 
     def __init__(
         self,
@@ -27,12 +28,14 @@ class Reaction:
         prior_energy,
         info: dict | None = None,
         diag_fn=None,
+        interaction: str = "any",
     ):
         """prior_energy: a float, or a callable giving the batch's energies (n,) (called once
         and cached by `util.once`), of which this reaction's is entry `index`."""
         self.index, self.z, self.pose = index, z, pose
         self._energy, self.info = prior_energy, dict(info or {})
         self._diag, self._diag_fn = None, diag_fn
+        self.interaction = interaction
 
     @property
     def prior_energy(self) -> float:
@@ -71,6 +74,7 @@ class Reaction:
 
         return {
             "index": self.index,
+            "interaction": self.interaction,
             "z": self.z.tolist(),
             "pose": pose_to_dict(self.pose),
             "inter_cm3": self.inter_cm3,

@@ -27,7 +27,11 @@ def cvae_mlps(cfg: CVAEConfig) -> list[tuple[str, tuple[int, ...], bool]]:
         ("dec_theta", (cfg.shared_out,) + cfg.theta_hidden + (THETA_DIM,), False),
         ("dec_rot", (cfg.shared_out,) + cfg.rot_hidden + (6,), False),
         ("dec_transl", (cfg.shared_out,) + cfg.transl_hidden + (3,), False),
-    ]
+    ] + (
+        [("label_net", (THETA_DIM,) + cfg.label_hidden + (len(cfg.labels),), False)]
+        if cfg.labels
+        else []
+    )
 
 
 def capfix_mlps(cfg: CapFixConfig) -> list[tuple[str, tuple[int, ...], bool]]:

@@ -9,6 +9,9 @@ Model configs (architecture; paper 4):
 - `CVAEConfig`: the cVAE of 4.2. Encoder input {θ_C, θ_R, t_R, r_R} = 138+138+3+6 = 285,
   latent 128; decoder input θ_C ⊕ z = 138+128 = 266; shared trunk D_S ending in a
   `shared_out`-wide representation (128 in the paper), heads D_θ (138), D_r (6), D_t (3).
+  With an interaction vocabulary (`labels`, variant e) both networks also take the label as
+  a one-hot over the labels plus "any" (after θ_C in the decoder, last in the encoder), and a
+  classifier head p(label | θ_C) (`label_net`) samples a label for "any".
 - `CapFixConfig`: the CapFix MLP of 4.3, (θ_C, θ̂_R, r̂_R, t̂_R) = 285 -> Δθ (138).
 
 Training configs carry the paper's loss weights and optimiser settings plus a time budget.
@@ -24,6 +27,10 @@ from dataclasses import dataclass, field
 N_REL_JOINTS = 23  # SMPL joints 1..23 (joint 0 is the global orientation)
 THETA_DIM = N_REL_JOINTS * 6  # 138
 PRIOR_JOINTS = 21  # SMPL body joints 1..21 (no hands)
+#: the cVAE variants that train a network (d is b's cVAE + CapFix; e is label-conditioned)
+CVAE_TRAIN_VARIANTS = ("a", "b", "c", "e")
+#: the label one-hot slot of "any" is the last one; the name is reserved
+ANY_LABEL = "any"
 
 
 # ----------------------------------------------------------------------------- models
@@ -52,14 +59,23 @@ class CVAEConfig:
     rot_hidden: tuple[int, ...] = (64,)
     transl_hidden: tuple[int, ...] = (64,)
     leaky_slope: float = 0.01
+    # the interaction vocabulary (archetype names; empty: not label-conditioned); the
+    # one-hot has one more slot, "any", the label dropped in training
+    labels: tuple[str, ...] = ()
+    label_hidden: tuple[int, ...] = (256, 256)  # p(label | θ_C), when labels are set
+
+    @property
+    def label_dim(self) -> int:
+        """Width of the label one-hot: the labels plus "any" (0 without labels)."""
+        return len(self.labels) + 1 if self.labels else 0
 
     @property
     def enc_in(self) -> int:
-        return 2 * THETA_DIM + 3 + 6  # θ_C, θ_R, t_R, r_R
+        return 2 * THETA_DIM + 3 + 6 + self.label_dim  # θ_C, θ_R, t_R, r_R (, label)
 
     @property
     def dec_in(self) -> int:
-        return THETA_DIM + self.latent  # θ_C ⊕ z: 266 for latent 128
+        return THETA_DIM + self.label_dim + self.latent  # θ_C (⊕ label) ⊕ z: 266 unlabelled
 
 
 @dataclass(frozen=True)
@@ -95,7 +111,7 @@ class PriorTrainConfig:
 @dataclass(frozen=True)
 class CVAETrainConfig:
     model: CVAEConfig = field(default_factory=CVAEConfig)
-    variant: str = "b"  # a: base pairs only; b: augmented; c: augmented + L_col
+    variant: str = "b"  # a: base pairs only; b: augmented; c: augmented + L_col; e: b + labels
     batch: int = 50
     lr: float = 1e-4
     kl_weight: float = 1e-3  # λ_KL (KL summed over the 128 dims, mean over the batch)
@@ -118,6 +134,10 @@ class CVAETrainConfig:
     log_every_s: float = 10.0
     checkpoint_every_s: float = 60.0
     val_pairs: int = 500  # test-split pairs for the validation curve (0 = none)
+    # variant e: the share of labelled pairs trained with the label dropped to "any", and
+    # the weight of the label classifier's cross-entropy (nats, mean over labelled pairs)
+    label_dropout: float = 0.2
+    label_weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -153,6 +173,7 @@ _TINY_CVAE = CVAEConfig(
     theta_hidden=(32,),
     rot_hidden=(16,),
     transl_hidden=(16,),
+    label_hidden=(32,),
 )
 _TINY_CAPFIX = CapFixConfig(hidden=(64,))
 
@@ -213,8 +234,8 @@ def preset(stage: str, name: str = "default", **overrides):
         raise ValueError(f"unknown training stage {stage!r}; choose prior, cvae or capfix")
     if "variant" in overrides and stage == "cvae":
         v = overrides["variant"]
-        if v not in ("a", "b", "c"):
-            raise ValueError(f"cVAE variant must be a, b or c (d = b + CapFix), got {v!r}")
+        if v not in CVAE_TRAIN_VARIANTS:
+            raise ValueError(f"cVAE variant must be a, b, c or e (d = b + CapFix), got {v!r}")
         if v == "c" and "col_weight" not in overrides:
             overrides["col_weight"] = 30.0
     return dataclasses.replace(base, **overrides)
@@ -251,8 +272,14 @@ def config_from_dict(cls, d: dict, where: str = "config"):
         default = getattr(cls(), name)
         if dataclasses.is_dataclass(default):
             kwargs[name] = config_from_dict(type(default), value, f"{where}.{name}")
+        elif isinstance(default, tuple) and "str" in str(fields[name].type):
+            if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise ValueError(f"{where}.{name}: expected a list of strings, got {value!r}")
+            kwargs[name] = tuple(value)
         elif isinstance(default, tuple):
-            if not isinstance(value, (list, tuple)) or not all(isinstance(v, int) for v in value):
+            if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value
+            ):
                 raise ValueError(f"{where}.{name}: expected a list of ints, got {value!r}")
             kwargs[name] = tuple(int(v) for v in value)
         elif isinstance(default, bool):

@@ -8,6 +8,8 @@ A weights folder (what `gnochi train ... --out W` writes, and what ships in
     cvae_a.npz     variant a (base pairs only)            - optional, for the ablation
     cvae_c.npz     variant c (augmented, + L_col)          - optional, for the ablation
     capfix.npz     CapFix trained on cvae.npz's decoder, with D_T (variant d)
+    cvae_e.npz     variant e: the label-conditioned cVAE (augmented, + interaction labels)
+    capfix_e.npz   CapFix trained on cvae_e.npz's decoder (variant e = cvae_e + capfix_e)
 
 No torch is imported here or by anything this module imports.
 """
@@ -27,19 +29,33 @@ from gnochi_core.models.cvae import Decoder, Encoder
 from gnochi_core.models.prior import PosePrior
 from gnochi_core.models.weights_io import default_weights_dir, load_weights
 
-__all__ = ["Models", "load_models", "VARIANT_FILES", "variant_file"]
+__all__ = ["Models", "load_models", "VARIANT_FILES", "variant_file", "capfix_file"]
 
 log = logging.getLogger(__name__)
 
-#: cVAE weights file of each variant (d = b's cVAE + CapFix).
-VARIANT_FILES = {"a": "cvae_a.npz", "b": "cvae.npz", "c": "cvae_c.npz", "d": "cvae.npz"}
+#: cVAE weights file of each variant (d = b's cVAE + CapFix; e = the labelled cVAE + its CapFix).
+VARIANT_FILES = {
+    "a": "cvae_a.npz",
+    "b": "cvae.npz",
+    "c": "cvae_c.npz",
+    "d": "cvae.npz",
+    "e": "cvae_e.npz",
+}
+#: CapFix weights file of the variants that apply one.
+CAPFIX_FILES = {"d": "capfix.npz", "e": "capfix_e.npz"}
 
 
 def variant_file(variant: str) -> str:
     try:
         return VARIANT_FILES[variant]
     except KeyError:
-        raise ValueError(f"unknown variant {variant!r}; expected one of a, b, c, d") from None
+        raise ValueError(f"unknown variant {variant!r}; expected one of a, b, c, d, e") from None
+
+
+def capfix_file(cvae_name: str) -> str:
+    """The CapFix file trained on the cVAE file `cvae_name` ("cvae.npz" -> "capfix.npz")."""
+    stem = Path(cvae_name).stem
+    return "capfix" + stem[len("cvae") :] + ".npz" if stem.startswith("cvae") else "capfix.npz"
 
 
 @dataclass(frozen=True)
@@ -68,12 +84,18 @@ class Models:
     def latent(self) -> int:
         return self.decoder.latent
 
-    def react(self, theta_c_6d, z, fix: bool = True):
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The cVAE's interaction vocabulary (empty when it is not label-conditioned)."""
+        return self.decoder.labels
+
+    def react(self, theta_c_6d, z, fix: bool = True, label=None):
         """Decode reactions, then apply CapFix when `fix` (and one is loaded).
 
-        theta_c_6d (..., 23, 6), z (..., latent) -> (theta_r_6d, r_r_6d, t_r) as the decoder.
+        theta_c_6d (..., 23, 6), z (..., latent), label (..., L + 1) one-hot or None ("any";
+        labelled weights only) -> (theta_r_6d, r_r_6d, t_r) as the decoder.
         """
-        theta, rot, transl = self.decoder(theta_c_6d, z)
+        theta, rot, transl = self.decoder(theta_c_6d, z, label)
         if fix and self.capfix is not None:
             theta = self.capfix(theta_c_6d, theta, rot, transl)
         return theta, rot, transl
@@ -85,8 +107,9 @@ def load_models(
     """Load the numpy inference models from a weights folder (default: `default_weights_dir`).
 
     variant: 'd' (cvae.npz + capfix.npz; the shipped default), 'b' (cvae.npz, no CapFix),
-    'a' or 'c' (cvae_a.npz / cvae_c.npz, no CapFix). A path to a ``.npz`` cVAE file is also
-    accepted: its folder supplies prior.npz and (variant d) capfix.npz. Results are cached per
+    'a' or 'c' (cvae_a.npz / cvae_c.npz, no CapFix), 'e' (cvae_e.npz + capfix_e.npz, label-
+    conditioned). A path to a ``.npz`` cVAE file is also accepted: its folder supplies
+    prior.npz and (variants d, e) the CapFix trained on it (`capfix_file`). Results are cached per
     folder, file times, dtype and variant; treat them as read-only.
     """
     variant_file(variant)
@@ -106,7 +129,7 @@ def load_models(
             f"train it with `gnochi train cvae --variant {'b' if variant == 'd' else variant} "
             f"--data D --out {folder}`"
         )
-    files = [cvae_path, folder / "prior.npz", folder / "capfix.npz"]
+    files = [cvae_path, folder / "prior.npz", folder / capfix_file(cvae_path.name)]
     stamps = tuple(f.stat().st_mtime_ns if f.is_file() else 0 for f in files)
     return _load_cached(
         str(cvae_path.resolve()), str(folder.resolve()), stamps, np.dtype(dtype).str, variant
@@ -126,24 +149,26 @@ def _load_cached(cvae_path: str, folder: str, stamps: tuple, dtype: str, variant
         prior = PosePrior(pw, dt)
         configs["prior"], meta["prior"] = pw.config, pw.meta
     capfix = None
-    if variant == "d" and (folder_p / "capfix.npz").is_file():
-        fw = load_weights(folder_p / "capfix.npz", "capfix")
+    cf_path = folder_p / capfix_file(Path(cvae_path).name)
+    if variant in CAPFIX_FILES and cf_path.is_file():
+        fw = load_weights(cf_path, "capfix")
         trained_on = fw.meta.get("cvae_digest")
         if trained_on and trained_on != cw.digest():
             log.warning(
                 "%s was trained on another cVAE (digest %s, this one is %s); retrain it "
                 "with `gnochi train capfix`",
-                folder_p / "capfix.npz",
+                cf_path,
                 trained_on,
                 cw.digest(),
             )
         capfix = CapFix(fw, dt)
         configs["capfix"], meta["capfix"] = fw.config, fw.meta
-    elif variant == "d":
+    elif variant in CAPFIX_FILES:
         log.warning(
-            "%s has no capfix.npz: reactions will not be collision-fixed (variant b); "
+            "%s has no %s: reactions will not be collision-fixed; "
             "train it with `gnochi train capfix --out %s`",
             folder_p,
+            cf_path.name,
             folder_p,
         )
     return Models(

@@ -120,15 +120,33 @@ class CVAENet(nn.Module):
             self.dec_theta[-1].bias.copy_(torch.tensor(IDENTITY_6D).repeat(N_REL_JOINTS))
             self.dec_rot[-1].bias.copy_(torch.tensor(IDENTITY_6D))
 
-    def encode(self, theta_c, theta_r, r_r, t_r):
-        x = torch.cat([theta_c.flatten(-2), theta_r.flatten(-2), t_r, r_r], -1)
-        h = self.enc_shared(x)
+    def encode(self, theta_c, theta_r, r_r, t_r, label=None):
+        parts = [theta_c.flatten(-2), theta_r.flatten(-2), t_r, r_r]
+        h = self.enc_shared(torch.cat(parts + self._label(label, theta_c), -1))
         return self.enc_mu(h), self.enc_logvar(h)
 
-    def decode(self, theta_c, z):
-        h = self.dec_shared(torch.cat([theta_c.flatten(-2), z], -1))
+    def decode(self, theta_c, z, label=None):
+        h = self.dec_shared(
+            torch.cat([theta_c.flatten(-2)] + self._label(label, theta_c) + [z], -1)
+        )
         theta = gram_schmidt_6d(self.dec_theta(h).unflatten(-1, (N_REL_JOINTS, 6)))
         return theta, gram_schmidt_6d(self.dec_rot(h)), self.dec_transl(h)
+
+    def classify(self, theta_c):
+        """Logits (B, L) of p(label | θ_C), for label-conditioned configs."""
+        return self.label_net(theta_c.flatten(-2))
+
+    def _label(self, label, theta_c) -> list:
+        """The label input: [] without labels, else [(B, L + 1)] ("any" where label is None)."""
+        dim = self.config.label_dim
+        if not dim:
+            if label is not None:
+                raise ValueError("this cVAE is not label-conditioned: pass no label")
+            return []
+        if label is None:
+            label = torch.zeros(theta_c.shape[:-2] + (dim,), dtype=theta_c.dtype)
+            label[..., -1] = 1.0
+        return [label]
 
 
 # ----------------------------------------------------------------------------- CapFix

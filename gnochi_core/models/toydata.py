@@ -4,6 +4,10 @@ Two people face each other about 0.6 m apart; each pose is the shipped ``standin
 with random joint noise. Groups are split 80/20 into train/test; each group has one base pair
 (variant 0) and `variants` noisier copies. ``inter_cm3`` and ``min_distance_m`` are
 placeholders (0 and 5 cm): nothing here is checked against the meshes.
+
+With ``labelled=True`` the groups alternate between two interactions, stored as synthesized
+groups of archetypes "hug" (B 0.6 m in front of A, facing A) and "back_to_back" (B 0.6 m
+behind A, facing away from A): in both, each person sees the other where the label says, for the label-conditioned cVAE's tests.
 """
 
 from __future__ import annotations
@@ -25,7 +29,12 @@ def _noisy(base: np.ndarray, rng, n: int, scale: float) -> np.ndarray:
 
 
 def make_toy_dataset(
-    folder: str | Path, groups: int = 10, variants: int = 9, seed: int = 0, noise: float = 0.12
+    folder: str | Path,
+    groups: int = 10,
+    variants: int = 9,
+    seed: int = 0,
+    noise: float = 0.12,
+    labelled: bool = False,
 ) -> Path:
     """Write a `gnochi-dataset/1` folder with groups * (1 + variants) pairs; returns the folder."""
     folder = Path(folder)
@@ -51,11 +60,13 @@ def make_toy_dataset(
     a_aa[:, 0] = rng.normal(scale=0.05, size=(n, 3))
     b_aa[:, 0] = np.array([0.0, np.pi, 0.0]) + rng.normal(scale=0.05, size=(n, 3))
     b_aa[:, 0, 1] += rng.normal(scale=0.3, size=n)
+    behind = (gid % 2 == 1) if labelled else np.zeros(n, bool)  # back to back: B behind A
     a_t = rng.normal(scale=0.02, size=(n, 3))
     a_t[:, 1] = 0.0
     b_t = np.stack(
         [rng.normal(scale=0.1, size=n), np.zeros(n), 0.6 + rng.normal(scale=0.05, size=n)], 1
     )
+    b_t[behind, 2] *= -1.0
     arrays = {
         "a_axis_angle": a_aa,
         "a_transl": a_t,
@@ -75,8 +86,8 @@ def make_toy_dataset(
     names = {
         f"toy/{g:03d}": {
             "split": "test" if g >= groups - n_test else "train",
-            "source": "toy",
-            "archetype": "facing",
+            "source": "synth" if labelled else "toy",
+            "archetype": ("back_to_back" if g % 2 else "hug") if labelled else "facing",
         }
         for g in range(groups)
     }

@@ -9,6 +9,10 @@ with L_col = ||min(D - D_T, 0)|| over the 24 x 24 capsule pairs of C and the fix
 the joint-position MSE (m²) between the fixed and the decoded R, and L_Δ = ||Δθ||². Only the
 joint rotations change: r̂_R and t̂_R are never touched. D_T comes from the collision-free
 training pairs (`capsule_tolerance`) and is saved in the weights as the buffer ``D_T``.
+
+On a label-conditioned cVAE (variant e) each decoded sample draws its label uniformly from
+the labels and "any", so CapFix sees every interaction; it is saved next to the cVAE as
+``loader.capfix_file`` names it (cvae_e.npz -> capfix_e.npz).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from pathlib import Path
 import torch
 
 from gnochi_core.models.config import CapFixTrainConfig
+from gnochi_core.models.loader import capfix_file
 from gnochi_core.models.losses import PairPoser, collision_loss, joints_loss, reduction_scale
 from gnochi_core.models.nets_torch import IDENTITY_6D, CapFixNet, from_weights, save_module
 from gnochi_core.models.train.common import BudgetedLoop, plot_history, set_threads
@@ -47,7 +52,11 @@ def make_capfix_step(
             body6 = prior.decode_6d(torch.randn(cfg.batch, prior.config.latent))
             c = torch.cat([body6, hands], -2)  # joints 1..21 from the prior, hands at identity
             z = torch.randn(cfg.batch, decoder.config.latent)
-            th, rot, tr = decoder.decode(c, z)
+            lab = None
+            if decoder.config.label_dim:
+                slots = torch.randint(decoder.config.label_dim, (cfg.batch,))
+                lab = torch.nn.functional.one_hot(slots, decoder.config.label_dim).float()
+            th, rot, tr = decoder.decode(c, z, lab)
             G_c, _ = poser.pose_c(c)
             _, j_ref = poser.pose_r(th, rot, tr)
         th_fix, delta = net(c, th, rot, tr)
@@ -112,9 +121,10 @@ def train_capfix(
     def step(i, progress):
         return capfix_step()
 
-    loop = BudgetedLoop("capfix", cfg, {"net": net}, opt, out_dir / "capfix.ckpt.pt", resume)
+    ckpt = out_dir / (capfix_file(cvae_path.name)[:-4] + ".ckpt.pt")
+    loop = BudgetedLoop("capfix", cfg, {"net": net}, opt, ckpt, resume)
     hist = loop.run(step)
-    weights = out_dir / "capfix.npz"
+    weights = out_dir / capfix_file(cvae_path.name)
     save_module(
         weights,
         net,
@@ -129,10 +139,10 @@ def train_capfix(
             cvae_file=str(cvae_path),
         ),
     )
-    png = plot_history(hist, out_dir / "capfix_loss.png", "CapFix")
+    png = plot_history(hist, out_dir / f"{weights.stem}_loss.png", "CapFix")
     return {
         "stage": "capfix",
-        "variant": "d",
+        "variant": "e" if decoder.config.labels else "d",
         "weights": str(weights),
         "checkpoint": str(loop.ckpt_path),
         "loss_png": str(png) if png else None,
