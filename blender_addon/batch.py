@@ -2,22 +2,26 @@
 
     blender -b SHOT.blend --python batch.py -- --conditioning NAME --frames A-B --out OUT.blend
         [--samples 1] [--seed S] [--candidate 0] [--reaction NAME] [--smooth 0]
-        [--no-fix] [--refine] [--force] [--json]
+        [--no-fix] [--no-refine] [--touch C_REGION:R_REGION[,...]] [--force] [--json]
     gnochi blender batch --blend SHOT.blend --conditioning NAME --frames A-B --out OUT.blend ...
 
 One latent z for the whole range (temporal coherence): the Copilot samples `--samples`
 candidates with `--seed` at the first frame, `--candidate` picks one, and every frame decodes
-that z against the conditioning's pose at that frame. `--smooth K` then averages the reaction
-over a centred window of 2K + 1 frames (the summary's Inter and contact are measured on the
-decoded poses, before smoothing). The reaction (the named armature, the scene's GNOCHI
-reaction, or a new GNOCHI body) is keyed on every frame; the conditioning is only read.
+that z against the conditioning's pose at that frame. Every frame is then made valid by the
+exact refine (exact Inter <= 1 cm³, contact kept; `--no-refine` skips it), which with `--touch`
+(the syntax of `gnochi generate --touch`) also brings each target within 1 cm, or reports why
+not. `--smooth K` then averages the reaction over a centred window of 2K + 1 frames (the
+summary's Inter, contact and touch are measured on the refined poses, before smoothing, which
+may loosen them). The reaction (the named armature, the scene's GNOCHI reaction, or a new
+GNOCHI body) is keyed on every frame; the conditioning is only read.
 
 The input is never written: OUT must be another path (an older OUT is replaced only with
 --force), the session's file stays the input, and the input's sha256 is checked after saving.
 Progress goes to stderr (`gnochi_core.util.progress`: a line every few seconds with the frames
 done, the rate and the ETA, or a tqdm bar on a terminal where tqdm is installed); the summary
 (frames, mean Inter, contact rate) to stdout, or one JSON object with --json: {"frames",
-"keys", "inter_cm3_mean", "contact_rate", "out", ...}.
+"keys", "inter_cm3_mean", "contact_rate", "refine_inter_cm3_max", "touch_met_rate", "out",
+...}.
 Exit status: 0 done, 2 bad arguments, scene or file (one line naming it), 1 failure.
 
 Run as a script, it finds gnochi_core in the enabled extension, or else unpacks the bundled
@@ -78,7 +82,7 @@ def run(args, bridge=None) -> dict:
     """Key the reaction over args.frames in the open file and save it to args.out."""
     import bpy
 
-    from gnochi_core.cli.blender import blender_error, parse_frames
+    from gnochi_core.cli.blender import blender_error, check_touch, parse_frames
     from gnochi_core.pose import Pose
     from gnochi_core.rig.smoothing import smooth_poses
     from gnochi_core.util.progress import Progress
@@ -90,6 +94,7 @@ def run(args, bridge=None) -> dict:
     blend = Path(bpy.data.filepath)
     out = _check_out(blend, Path(args.out), args.force)
     first, last = parse_frames(args.frames)
+    check_touch(args)
     sha_in = _sha256(blend)
     scene = bpy.context.scene
     cond = bpy.data.objects.get(args.conditioning)
@@ -106,13 +111,13 @@ def run(args, bridge=None) -> dict:
         reaction
     )  # an unmapped rig or a Rigify rig without controls fails before any work
     cp = bridge.copilot()
-    fix, refine = not args.no_fix, args.refine
+    fix, refine, touch = not args.no_fix, args.refine, getattr(args, "touch", None)
     frames = list(range(first, last + 1))
     frame_was = scene.frame_current
     wm = bpy.context.window_manager
     wm.progress_begin(0, 2 * len(frames))
     # 1. Decode one z against the conditioning's pose on every frame
-    poses, inter, contact = [], [], []
+    poses, inter, contact, refined, touched, unmet = [], [], [], [], [], []
     z = scale = None
     decoded = Progress(len(frames), "GNOCHI batch: decoded", unit="frames")
     try:
@@ -120,14 +125,23 @@ def run(args, bridge=None) -> dict:
             scene.frame_set(f)
             pose_c, r_c = bridge.read_pose(cond, bpy.context.evaluated_depsgraph_get())
             if z is None:
-                cands = cp.generate(pose_c, n=args.samples, seed=args.seed, fix=fix, refine=refine)
+                cands = cp.generate(
+                    pose_c, n=args.samples, seed=args.seed, fix=fix, refine=refine, touch=touch
+                )
                 r = cands[args.candidate]
                 z, scale = r.z, r_c.scale
             else:
-                r = cp.decode(pose_c, z, fix=fix, refine=refine)
+                r = cp.decode(pose_c, z, fix=fix, refine=refine, touch=touch)
             poses.append(r.pose)
             inter.append(float(r.inter_cm3))
             contact.append(bool(r.contact))
+            if refine:
+                refined.append(float(r.info["refine_inter_cm3"]))
+            if touch is not None:
+                met, why = _touch_outcome(r.info)
+                touched.append(met)
+                if not met:
+                    unmet.append({"frame": f, "reason": why})
             wm.progress_update(i + 1)
             decoded.update()
             log.debug(
@@ -188,8 +202,23 @@ def run(args, bridge=None) -> dict:
         "smooth": args.smooth,
         "fix": fix,
         "refine": refine,
+        "refine_inter_cm3_max": max(refined) if refined else None,
+        "touch": touch,
+        "touch_met_rate": float(np.mean(touched)) if touched else None,
+        "touch_unmet": unmet,
         "seconds": time.perf_counter() - t0,
     }
+
+
+def _touch_outcome(info: dict) -> tuple[bool, str]:
+    """(every touch target met, why not: the unmet targets' reasons) from a refine's info."""
+    targets = info.get("targets") or []
+    why = [
+        f"{t['c_region']}:{t['r_region']}: {t['reason'] or 'not met'}"
+        for t in targets
+        if not t["met"]
+    ]
+    return not why, "; ".join(why)
 
 
 def _keyed_frames(obj, first: int, last: int) -> int:
@@ -216,10 +245,13 @@ def _fcurves(anim_utils, obj, action):
 
 
 def summary_text(r: dict) -> str:
+    touch = ""
+    if r.get("touch"):
+        touch = f", touch {r['touch']} met on {100 * r['touch_met_rate']:.0f}% of frames"
     return (
         f"GNOCHI batch: {r['frames']} frames ({r['first_frame']}-{r['last_frame']}), "
         f"{r['keys']} keyed, mean Inter {r['inter_cm3_mean']:.1f} cm3, contact rate "
-        f"{100 * r['contact_rate']:.0f}%, {r['seconds']:.1f} s -> {r['out']}"
+        f"{100 * r['contact_rate']:.0f}%{touch}, {r['seconds']:.1f} s -> {r['out']}"
     )
 
 

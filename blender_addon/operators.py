@@ -13,7 +13,7 @@ import time
 from bpy.props import BoolProperty
 from bpy.types import Operator
 
-from . import bridge, controls, session
+from . import bridge, controls, session, touch
 
 _MODES = {"OBJECT", "POSE"}
 
@@ -65,7 +65,8 @@ class _GnochiOperator:
 
 
 class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
-    """Propose reaction poses for the conditioning armature and pose the reaction with the first"""
+    """Propose reaction poses for the conditioning armature and pose the reaction with the first
+    (with a Touch target: the first that meets it)"""
 
     bl_idname = "gnochi.generate_reaction"
     bl_label = "Generate reaction"
@@ -94,14 +95,18 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             if reaction is not None:
                 bridge.check_reaction(reaction)  # unmapped, or Rigify without controls: fail now
             wm.progress_update(1)
-            # 2. Generate
-            cp = bridge.copilot()
-            reactions = cp.generate(
+            # 2. Generate (a Touch target refines, exact refine on or not)
+            c_region = None if state.touch_region == touch.NONE else state.touch_region
+            refine = bool(state.exact_refine or c_region)
+            reactions = touch.generate(
+                bridge.copilot(),
                 pose_c,
                 n=state.samples,
                 seed=state.seed,
                 fix=state.fix_collisions,
-                refine=state.exact_refine,
+                refine=refine,
+                c_region=c_region,
+                r_region=state.touch_with,
             )
             wm.progress_update(2)
             # 3. The reaction armature, created when missing
@@ -112,11 +117,14 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
                 settings.reaction = reaction
             settings.conditioning = cond
             wm.progress_update(3)
-            # 4. Candidates, and the first one on the reaction (measured a moment later)
+            # 4. Candidates, and the first (meeting the touch) on the reaction (measured later)
             session.store_candidates(
-                state, pose_c, reactions, cond.name, reaction.name, r_c.scale, state.exact_refine
+                state, pose_c, reactions, cond.name, reaction.name, r_c.scale, refine
             )
-            session.show_candidate(context, state, 0)
+            met = [i for i, c in enumerate(state.candidates) if c.touch_met]
+            first = met[0] if met else 0
+            session.select_candidate(state, first)
+            session.show_candidate(context, state, first)
             wm.progress_update(4)
         except (ValueError, FileNotFoundError) as e:
             state.status = str(e)
@@ -125,12 +133,22 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             wm.progress_end()
         dt = time.perf_counter() - t0
         state.status = f"{len(reactions)} candidates in {dt:.2f} s"
+        if c_region:
+            state.status += _touch_status(state, met, first)
         warning = controls.write_warning(reaction)
         if warning:
             state.status += f". {warning}"
             self.report({"WARNING"}, warning)
         self.report({"INFO"}, state.status)
         return {"FINISHED"}
+
+
+def _touch_status(state, met: list[int], first: int) -> str:
+    """'; touch met by 3/4, showing candidate 1' or '; touch not met: <why, candidate 0>'."""
+    n = len(state.candidates)
+    if met:
+        return f"; touch met by {len(met)}/{n}, showing candidate {state.candidates[first].index}"
+    return f"; touch not met: {state.candidates[0].touch_reason or 'not met'}"
 
 
 class GNOCHI_OT_keyframe_reaction(_GnochiOperator, Operator):

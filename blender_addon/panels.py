@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from bpy.types import Panel, UIList
 
-from . import bridge
+from . import bridge, touch
 from .operators import conditioning_of
 
 
@@ -80,6 +80,13 @@ class GNOCHI_PT_main(_Sidebar, Panel):
         row = col.row(align=True)
         row.prop(session, "fix_collisions", toggle=True)
         row.prop(session, "exact_refine", toggle=True)
+        col = layout.column(align=True)
+        row = col.row(align=True)
+        row.prop(session, "touch_region")
+        if session.touch_region != touch.NONE:
+            row.prop(session, "touch_with", text="")
+            if not session.exact_refine:
+                col.label(text="Touch turns the exact refine on", icon="INFO")
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("gnochi.generate_reaction", icon="PLAY")
@@ -97,10 +104,15 @@ class GNOCHI_UL_candidates(UIList):
         if not item.measured:
             row.label(text=f"#{item.index}", icon="TIME")
             row.label(text="not measured")
-            return
-        row.label(text=f"#{item.index}", icon="LINKED" if item.contact else "UNLINKED")
-        row.label(text=f"{item.inter_cm3:.1f} cm³")
-        row.label(text=f"{100 * item.min_distance_m:.1f} cm")
+        else:
+            row.label(text=f"#{item.index}", icon="LINKED" if item.contact else "UNLINKED")
+            row.label(text=f"{item.inter_cm3:.1f} cm³")
+            row.label(text=f"{100 * item.min_distance_m:.1f} cm")
+        if item.touch_target:  # the touch outcome is known at once (the refine's report)
+            row.label(
+                text="touch" if item.touch_met else "no touch",
+                icon="CHECKMARK" if item.touch_met else "X",
+            )
 
 
 class GNOCHI_PT_candidates(_Sidebar, Panel):
@@ -129,6 +141,9 @@ class GNOCHI_PT_candidates(_Sidebar, Panel):
         box = layout.box()
         box.label(text=f"Shown: {session.shown}" if session.shown else "Shown: -")
         col = box.column(align=True)
+        if session.shown_touch:
+            for i, line in enumerate(_wrap(f"Touch: {session.shown_touch}", 48)[:4]):
+                col.label(text=line, icon="HAND" if i == 0 else "BLANK1")
         if not session.shown_measured:
             col.label(text="Inter: measuring...", icon="TIME")
             return

@@ -3,7 +3,8 @@ the transient session (WindowManager.gnochi: candidates, latent slider, readout)
 
 The roles live on the Scene, so they are saved with the file, undone with it, and read by the
 headless batch. Candidates hold their latent z and pose as hex strings of float64 bytes
-(Blender's float vectors stop at 32 items); `session` packs and unpacks them.
+(Blender's float vectors stop at 32 items); `session` packs and unpacks them. The Touch menus
+list the regions of `gnochi_core/body/regions.toml` (`touch`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from bpy.types import PropertyGroup
 
 from gnochi_core.rig.bone_maps import PRESET_DESCRIPTIONS, PRESETS
 
-from . import session
+from . import session, touch
 
 
 def _is_armature(_self, obj) -> bool:
@@ -36,6 +37,8 @@ def _preset_items():
 
 
 _PRESET_ITEMS = _preset_items()  # EnumProperty keeps references to these strings
+_TOUCH_C_ITEMS = touch.c_region_items()
+_TOUCH_R_ITEMS = touch.r_region_items()
 
 
 class GNOCHI_PG_rig(PropertyGroup):
@@ -83,6 +86,11 @@ class GNOCHI_PG_candidate(PropertyGroup):
     min_distance_m: FloatProperty(name="Min distance", unit="LENGTH", precision=3)
     contact: BoolProperty(name="Contact")
     prior_energy: FloatProperty(name="Prior energy", precision=2)
+    # The touch target's outcome (touch_target empty: none was asked).
+    touch_target: StringProperty(name="Touch target", default="")
+    touch_met: BoolProperty(name="Touch met")
+    touch_distance_m: FloatProperty(name="Touch distance", unit="LENGTH", precision=3)
+    touch_reason: StringProperty(name="Why not met", default="")
 
 
 def _on_active_candidate(self, context):
@@ -112,8 +120,22 @@ class GNOCHI_PG_session(PropertyGroup):
     )
     exact_refine: BoolProperty(
         name="Exact refine",
-        default=False,
-        description="Refine with the exact SDF resolver (slower)",
+        default=True,
+        description="Refine each reaction with the exact SDF resolver, C held fixed: exact "
+        "Inter <= 1 cm³, and contact kept where it was (a fraction of a second a candidate)",
+    )
+    touch_region: EnumProperty(
+        name="Touch",
+        items=_TOUCH_C_ITEMS,
+        default=touch.NONE,
+        description="A region of the conditioning the reaction must touch (within 1 cm); the "
+        "exact refine makes the contact, or each candidate says why it could not",
+    )
+    touch_with: EnumProperty(
+        name="With",
+        items=_TOUCH_R_ITEMS,
+        default=touch.NEAREST_PALM,
+        description="The reaction's region that touches it",
     )
     candidates: CollectionProperty(type=GNOCHI_PG_candidate)
     active_candidate: IntProperty(name="Candidate", default=0, min=0, update=_on_active_candidate)
@@ -146,6 +168,7 @@ class GNOCHI_PG_session(PropertyGroup):
     shown_inter_cm3: FloatProperty(name="Inter (cm³)", precision=1)
     shown_min_distance_m: FloatProperty(name="Min distance", unit="LENGTH", precision=3)
     shown_contact: BoolProperty(name="Contact")
+    shown_touch: StringProperty(name="Touch", default="")
     status: StringProperty(name="Status", default="")
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from gnochi_core.pose import Pose
 
-from . import bridge
+from . import bridge, touch
 
 DEBOUNCE_S = 0.3
 _state: dict = {"generation": 0, "reactions": [], "shown": None, "changed": 0.0, "updating": False}
@@ -69,6 +69,10 @@ def store_candidates(
         c.pose_hex = pack_pose(r.pose)
         c.prior_energy = float(r.prior_energy)
         c.refined = bool(refined)
+        out = touch.outcome(r.info)
+        if out is not None:
+            c.touch_target, c.touch_met = out["target"], out["met"]
+            c.touch_distance_m, c.touch_reason = out["distance_m"], out["reason"]
     session.pose_c_hex = pack_pose(pose_c)
     session.conditioning_name = cond_name
     session.reaction_name = reaction_name
@@ -79,6 +83,15 @@ def store_candidates(
         session.candidate_a = 0
         session.candidate_b = min(1, len(reactions) - 1)
         session.blend_t = 0.0
+    finally:
+        _state["updating"] = False
+
+
+def select_candidate(session, i: int) -> None:
+    """Highlight candidate i in the list without posing the reaction (`show_candidate` does)."""
+    _state["updating"] = True
+    try:
+        session.active_candidate = i
     finally:
         _state["updating"] = False
 
@@ -138,8 +151,17 @@ def show_candidate(context, session, i: int) -> None:
     bridge.write_pose(obj, unpack_pose(c.pose_hex), ground_scale=session.ground_scale)
     _state["shown"] = ("candidate", i)
     _set_readout(session, f"candidate {c.index}", _candidate_readout(session, i))
+    session.shown_touch = candidate_touch_text(c)
     if not c.measured:
         _schedule()
+
+
+def candidate_touch_text(c) -> str:
+    """The candidate's touch outcome in one line ("" when no target was asked)."""
+    if not c.touch_target:
+        return ""
+    what = touch.describe(c.touch_target)
+    return f"{what}: {touch.outcome_text(c.touch_met, c.touch_distance_m, c.touch_reason)}"
 
 
 def _ready(session, context) -> bool:
@@ -185,6 +207,7 @@ def on_blend_changed(session, context) -> None:
         return
     _state["shown"] = ("live", (z, fix))
     _set_readout(session, f"{a.index} -> {b.index}, t = {t:.3f}", None)
+    session.shown_touch = "not refined between candidates" if a.touch_target else ""
     _schedule()
 
 

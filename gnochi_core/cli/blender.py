@@ -136,8 +136,46 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
         help="average the reaction over 2K+1 frames (0: off)",
     )
     p.add_argument("--no-fix", action="store_true", help="skip CapFix (the collision fix)")
-    p.add_argument("--refine", action="store_true", help="exact SDF refine on every frame (slow)")
+    refine = p.add_mutually_exclusive_group()
+    refine.add_argument(
+        "--refine",
+        dest="refine",
+        action="store_true",
+        default=True,
+        help="exact SDF refine on every frame: exact Inter <= 1 cm3, contact kept (the default)",
+    )
+    refine.add_argument(
+        "--no-refine",
+        dest="refine",
+        action="store_false",
+        help="skip the exact refine (faster; the decoded poses may intersect C)",
+    )
+    p.add_argument(
+        "--touch",
+        metavar="T",
+        help="contact targets C_REGION:R_REGION[,...] (regions of gnochi_core/body/regions.toml, "
+        "e.g. left_shoulder_top:right_palm) or an interaction label, as `gnochi generate "
+        "--touch`: the refine also pulls each target within 1 cm on every frame, or says why "
+        "not (needs the refine)",
+    )
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
+
+
+def check_touch(args) -> None:
+    """A bad --touch, or --touch with --no-refine, fails before Blender loads anything."""
+    if getattr(args, "touch", None) is None:
+        return
+    from gnochi_core.copilot.touch import label_names, parse_touch
+
+    if args.touch not in label_names():
+        try:
+            parse_touch(args.touch)
+        except ValueError as e:
+            raise ValueError(f"--touch {args.touch!r}: {e}") from None
+    if not args.refine:
+        raise ValueError(
+            "--touch needs the exact refine, which makes the contact; drop --no-refine"
+        )
 
 
 def batch_parser(prog: str = "gnochi blender batch") -> argparse.ArgumentParser:
@@ -258,6 +296,7 @@ def _c_output_kept_on_success():
 def _run_batch(args) -> dict:
     blend = check_blend(args.blend)
     parse_frames(args.frames)  # fail before loading Blender
+    check_touch(args)
     try:
         import bpy
     except ImportError as e:
@@ -298,8 +337,11 @@ def format_text(r: dict) -> str:
     if "zip" in r:
         w = f"{len(r['weights'])} weight files" if r["weights"] else "NO weights"
         return f"built {r['zip']} ({r['size_bytes'] / 1e6:.1f} MB; {r['wheel']}, {w})"
+    touch = ""
+    if r.get("touch"):
+        touch = f"; touch {r['touch']} met on {100 * r['touch_met_rate']:.0f}% of frames"
     return (
         f"{r['frames']} frames ({r['first_frame']}-{r['last_frame']}), {r['keys']} keyed; "
         f"mean Inter {r['inter_cm3_mean']:.1f} cm3; contact rate "
-        f"{100 * r['contact_rate']:.0f}%; {r['seconds']:.1f} s -> {r['out']}"
+        f"{100 * r['contact_rate']:.0f}%{touch}; {r['seconds']:.1f} s -> {r['out']}"
     )

@@ -49,6 +49,7 @@ ADDON_FILES = (
     "controls.py",
     "convert.py",
     "session.py",
+    "touch.py",
     "batch.py",
 )
 MANIFEST = "blender_manifest.toml"

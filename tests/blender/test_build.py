@@ -42,6 +42,7 @@ def test_manifest_and_contents(extension_zip):
         "controls.py",
         "convert.py",
         "session.py",
+        "touch.py",
         "batch.py",
         "blender_manifest.toml",
         f"wheels/{extension_zip.wheel}",

@@ -49,7 +49,7 @@ def test_cli_parses_both_sub_verbs(tmp_path):
         0,
         0,
         False,
-        False,
+        True,
         False,
     )
     c = batch_parser().parse_args(
