@@ -33,8 +33,13 @@ __all__ = [
     "label_names",
     "label_targets",
     "touch_alternatives",
+    "label_realization",
+    "LABEL_M",
     "C_ROLES",
 ]
+
+#: A label is realized when every declared contact of one of its readings is this close (m).
+LABEL_M = 0.02
 
 #: A target's distance is the least distance from R's region vertices to C's region surface
 #: (`surface_distance` on C's `region_faces`): exact for the mesh, where the nearest pair
@@ -174,6 +179,38 @@ def touch_alternatives(spec, c_role: str = "auto") -> list[tuple[str, list[Conta
             f"labels: {', '.join(labels)}; regions: {', '.join(region_names())}"
         )
     return [("touch", parse_touch(spec))]
+
+
+def label_realization(
+    verts_c: np.ndarray,
+    verts_r: np.ndarray,
+    faces: np.ndarray,
+    regions: dict,
+    label: str,
+    c_role: str = "auto",
+    within_m: float = LABEL_M,
+) -> dict:
+    """Whether R realizes the interaction `label` against C: for each reading of the label
+    (`touch_alternatives`: C as person a or b, mirrored or not), the distance of each declared
+    contact (R's region vertices to the surface of C's region, `surface_distance`); the
+    reading with the smallest worst contact is kept. verts_c, verts_r: (V, 3) posed vertices;
+    regions: {name: vertex indices}. Returns {reading, distances_m, worst_m, realized}."""
+    faces = np.asarray(faces)
+    best = None
+    for name, targets in touch_alternatives(label, c_role):
+        d = []
+        for t in targets:
+            tri = verts_c[faces[region_faces(faces, regions[t.c_region])]]
+            d.append(surface_distance(verts_r[np.asarray(regions[t.r_region])], tri))
+        if best is None or max(d) < max(best[1]):
+            best = (name, d)
+    worst = float(max(best[1]))
+    return {
+        "reading": best[0],
+        "distances_m": [float(x) for x in best[1]],
+        "worst_m": worst,
+        "realized": worst <= within_m,
+    }
 
 
 # ---------------------------------------------------------------------------- distances
