@@ -1,4 +1,4 @@
-"""`gnochi eval [--weights W] [--data D | --no-id] [--ood O] [--refine] [--json] [--markdown M]`: the paper's Table 1.
+"""`gnochi eval [--weights W] [--data D | --no-id] [--ood O] [--refine] [--json] [--markdown M] [--overwrite]`: the paper's Table 1.
 
 Rows: every variant whose weights are in W (default: the shipped weights, variants b and d):
 a = W/cvae_a.npz, b = W/cvae.npz, c = W/cvae_c.npz, d = W/cvae.npz + W/capfix.npz; with
@@ -9,6 +9,12 @@ the shipped example poses perturbed; 'prior' = prior samples; pose files, a fold
 The prior energy uses the official VPoser when $GNOCHI_VPOSER_PATH is set, else W/prior.npz.
 --per-sample F writes each sample's exact Inter, IoU and contact (per row, in pose-major
 order) and the OOD pose names to F.
+--markdown and --per-sample are checked before the evaluation starts (`util.outputs`): an
+existing file is replaced only with --overwrite, never one of the run's inputs (weights, the
+data sets, pose files, the prior and body files, the shipped assets), even with it; both are
+written atomically. Progress (exact checks done, rate, ETA) goes to stderr; --quiet drops it.
+--body FILE gives the body of a data set built on a body file (its manifest names only 'open'
+or 'smpl'; a path there is refused).
 """
 
 from __future__ import annotations
@@ -56,6 +62,14 @@ def add_arguments(p):
     p.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
     p.add_argument("--per-sample", type=Path, help="also write the per-sample checks (JSON) here")
     p.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --markdown / --per-sample"
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.add_argument(
+        "--body",
+        help="body spec ('open', 'smpl' or a body file; default: the data set's body)",
+    )
+    p.add_argument(
         "--workers",
         type=int,
         default=0,
@@ -93,6 +107,7 @@ def run(args) -> dict:
     for v in wanted:
         variant_file(v)
     folder = args.weights or default_weights_dir()
+    check_outputs(args, eval_inputs(args, folder))  # before anything is loaded or evaluated
     variants = {}
     for v in wanted:
         if not (folder / variant_file(v)).is_file() or (
@@ -107,21 +122,21 @@ def run(args) -> dict:
         )
     test = None
     if not args.no_id:
-        test = load_dataset(args.data, "test")
+        test = load_dataset(args.data, "test", body=args.body)
         if len(test) == 0:
             raise ValueError(f"{args.data}: the test split is empty")
     import os
 
     from gnochi_core.body.registry import load_body_data
 
-    body_spec = test.manifest.get("body", "open") if test is not None else "open"
+    body_spec = test.manifest.get("body", "open") if test is not None else (args.body or "open")
     if args.refine and "d" not in variants:
         raise ValueError(
             "--refine refines variant d: include d in --variants (it needs capfix.npz)"
         )
     if args.refine and body_spec != "open":
         raise ValueError(
-            f"--refine uses the shipped open-body part SDF; the data set's body is {body_spec!r}"
+            f"--refine uses the shipped open-body part SDF; this run's body is {body_spec!r}"
         )
     body = Body(load_body_data(body_spec))
     prior_spec = args.prior or ("vposer" if os.environ.get(VPOSER_ENV, "").strip() else "open")
@@ -142,12 +157,19 @@ def run(args) -> dict:
     ood_aa, ood_desc, ood_names = (None, None, None)
     if not args.no_ood:
         ood_aa, ood_desc, ood_names = ood_conditioning(
-            args.ood, cfg.ood_poses, cfg.seed, cfg.ood_noise, next(iter(variants.values())).prior
+            args.ood,
+            cfg.ood_poses,
+            cfg.seed,
+            cfg.ood_noise,
+            next(iter(variants.values())).prior,
+            body=args.body,
         )
     refine = ExactRefine(str(folder)) if args.refine else None
     t0 = time.perf_counter()
     with PairChecker(body_spec, args.workers) as checker:
-        result = evaluate(variants, test, ood_aa, body, energy_prior, cfg, checker, refine)
+        result = evaluate(
+            variants, test, ood_aa, body, energy_prior, cfg, checker, refine, not args.quiet
+        )
     samples = result.pop("samples")
     result["meta"] = {
         "weights": str(folder),
@@ -158,6 +180,7 @@ def run(args) -> dict:
         "prior": None if energy_prior is None else energy_prior.config.source,
         "seconds": round(time.perf_counter() - t0, 1),
     }
+    check_outputs(args, eval_inputs(args, folder))  # nothing appeared there meanwhile
     if args.markdown:
         atomic_write_text(args.markdown, table_markdown(result))
         result["meta"]["markdown"] = str(args.markdown)
@@ -176,6 +199,71 @@ def run(args) -> dict:
 
 
 PER_SAMPLE_FORMAT = "gnochi-eval-samples/1"
+#: The output flags of `eval` and their argparse names.
+OUTPUTS = (("--markdown", "markdown"), ("--per-sample", "per_sample"))
+
+
+def _files(path) -> list[Path]:
+    """`path` when it is a file, the files directly in it when it is a folder, else []."""
+    p = Path(path).expanduser()
+    if p.is_file():
+        return [p]
+    if p.is_dir():
+        return [q for q in p.iterdir() if q.is_file()]
+    return []
+
+
+def eval_inputs(args, weights: Path) -> list[Path]:
+    """The files this run may read: the weights folder, the data set (--data), the OOD poses
+    (--ood), the --prior and --body files, the files $GNOCHI_VPOSER_PATH and $GNOCHI_SMPL_PATH
+    name, and the shipped assets. No output may replace one of them."""
+    import os
+
+    from gnochi_core.body.registry import SMPL_ENV
+    from gnochi_core.models.prior import VPOSER_ENV
+
+    files = _files(weights)
+    if args.data is not None:
+        files += _files(args.data)
+    if args.ood is not None and args.ood not in ("real", "examples", "prior"):
+        files += _files(args.ood)
+    for spec in (args.prior, args.body):
+        if spec not in (None, "open", "smpl", "vposer"):
+            files += _files(spec)
+    for env in (VPOSER_ENV, SMPL_ENV):
+        if os.environ.get(env, "").strip():
+            files += _files(os.environ[env].strip())
+    assets = Path(__file__).resolve().parents[1] / "assets"
+    files += [q for q in assets.rglob("*") if q.is_file()]
+    return files
+
+
+def check_outputs(args, inputs) -> None:
+    """Refuse --markdown / --per-sample before the evaluation: an input (even with
+    --overwrite), an existing file without --overwrite, a folder, both flags naming one file,
+    or a path whose folder cannot be made or written."""
+    import os
+
+    from gnochi_core.util.outputs import check_output_file, same_file
+
+    given = [(flag, Path(getattr(args, name))) for flag, name in OUTPUTS if getattr(args, name)]
+    for flag, path in given:
+        check_output_file(path, flag=flag, overwrite=args.overwrite, inputs=inputs)
+        parent = Path(os.path.abspath(path)).parent
+        while not os.path.lexists(parent) and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise ValueError(
+                f"{flag} {path}: {parent} is a file, not a folder; choose another {flag}"
+            )
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ValueError(
+                f"{flag} {path}: the folder {parent} is not writable; choose another {flag}"
+            )
+    if len(given) == 2:
+        (fa, a), (fb, b) = given
+        if os.path.abspath(a) == os.path.abspath(b) or same_file(a, b):
+            raise ValueError(f"{fa} and {fb} name the same file {a}; give each its own path")
 
 
 class ExactRefine:

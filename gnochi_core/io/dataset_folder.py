@@ -16,6 +16,11 @@ Shard arrays (N pairs; world coordinates, both people on the manifest's body):
 
 Every file is written atomically; the manifest is written last, so a folder with a manifest
 whose shards all exist and match their recorded sha256 is complete.
+
+A manifest never chooses which other files get loaded: its ``body`` names a registered body
+(`FILE_BODIES`: "open", "smpl"), never a path. A data set built on a body file is read with
+that file given on the command line (``--body FILE``, the `body` argument of `read_manifest`
+and `load_dataset`), which replaces the manifest's value.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gnochi_core.io.posefile import FILE_BODIES
 from gnochi_core.util.files import atomic_write_json, atomic_write_npz, read_npz, read_versioned
 
 DATASET_FORMAT = "gnochi-dataset/1"
@@ -96,7 +102,10 @@ def write_manifest(folder: str | Path, manifest: dict) -> Path:
     return atomic_write_json(Path(folder) / "manifest.json", manifest)
 
 
-def read_manifest(folder: str | Path) -> dict:
+def read_manifest(folder: str | Path, body: str | None = None) -> dict:
+    """The manifest of a dataset folder. `body`, a body spec from the command line (a name or
+    a body file), replaces the manifest's ``body``; without it, that field must name a
+    registered body (`check_manifest_body`)."""
     folder = Path(folder)
     path = folder / "manifest.json"
     if not path.is_file():
@@ -108,7 +117,28 @@ def read_manifest(folder: str | Path) -> dict:
     for key in ("groups", "shards"):
         if key not in m:
             raise ValueError(f"{path}: manifest lacks {key!r}")
+    if body is not None:
+        m["body"] = str(body)
+    else:
+        check_manifest_body(m, path)
     return m
+
+
+def check_manifest_body(manifest: dict, path: str | Path) -> str:
+    """The manifest's ``body`` (default "open") when it is a registered body name; ValueError
+    naming the manifest file, the value and the fix otherwise (a path in a data file never
+    loads)."""
+    body = manifest.get("body", "open")
+    if isinstance(body, str) and body in FILE_BODIES:
+        return body
+    names = ", ".join(map(repr, FILE_BODIES))
+    if not isinstance(body, str) or not body:
+        raise ValueError(f'{path}: "body" must be one of {names}, got {body!r}')
+    raise ValueError(
+        f"{path}: body {body!r} is not a registered body ({names}); a data set manifest names "
+        "its body and never gives a path to one: pass the body file on the command line with "
+        "--body FILE (for SMPL, set $GNOCHI_SMPL_PATH and name the body 'smpl')"
+    )
 
 
 @dataclass(frozen=True)
@@ -155,10 +185,13 @@ class Dataset:
         )
 
 
-def load_dataset(folder: str | Path, split: str | None = None, verify: bool = False) -> Dataset:
-    """Load a dataset folder; `split` = 'train' | 'test' | None (all). `verify` checks sha256."""
+def load_dataset(
+    folder: str | Path, split: str | None = None, verify: bool = False, body: str | None = None
+) -> Dataset:
+    """Load a dataset folder; `split` = 'train' | 'test' | None (all). `verify` checks sha256.
+    `body`: the command line's body spec, replacing the manifest's (`read_manifest`)."""
     folder = Path(folder)
-    m = read_manifest(folder)
+    m = read_manifest(folder, body)
     if split not in (None, "train", "test"):
         raise ValueError(f"split must be 'train', 'test' or None, got {split!r}")
     names = tuple(m["groups"].keys())

@@ -22,6 +22,10 @@ shipped real CMU poses), `samples` each. The same latents are used for every var
 OOD latents do not depend on whether the ID rows are evaluated. OOD rows have no ground truth:
 their L_rec, E_r and E_t are None. With a `refine` function, a row ``d_refine`` evaluates the
 samples of d after that function (the Copilot's exact refine, injected by `gnochi eval`).
+
+With ``progress``, `evaluate` reports the exact checks done over all rows (the bulk of the
+time) on stderr through `util.progress.Progress`, with the rate and an ETA; the results do
+not depend on it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from gnochi_core.body.model import Body
 from gnochi_core.body.rotations import matrix_to_axis_angle
 from gnochi_core.models.features import pair_features, to_6d
 from gnochi_core.models.npnn import rot6d_to_matrix
+from gnochi_core.util.progress import Progress
 
 log = logging.getLogger("gnochi.eval")
 
@@ -120,9 +125,10 @@ class PairChecker:
     """Exact checks of many (C, R) pose pairs, in this process or in `workers` processes.
 
     PairChecker(body_spec="open", workers=0, check=None): `check` replaces the exact check
-    (tests); `map(pairs, refine=None)` takes (aa_c, t_c, aa_r, t_r) tuples and returns their
-    dicts. `refine` (picklable when workers > 1) runs on each pair in the worker, before its
-    check (`_worker_run`).
+    (tests); `map(pairs, refine=None, progress=None)` takes (aa_c, t_c, aa_r, t_r) tuples and
+    returns their dicts, in the order of `pairs`. `refine` (picklable when workers > 1) runs on
+    each pair in the worker, before its check (`_worker_run`). `progress.update(n)`, when
+    given, is called as the checks finish (per pair in this process, per chunk in workers).
     """
 
     def __init__(self, body_spec="open", workers: int = 0, check=None):
@@ -143,13 +149,23 @@ class PairChecker:
             if check is not None:
                 _WORKER["check"] = check
 
-    def map(self, pairs: list, refine=None) -> list[dict]:
+    def map(self, pairs: list, refine=None, progress=None) -> list[dict]:
         if self._pool is None:
-            return _worker_run(pairs, refine)
+            if progress is None:
+                return _worker_run(pairs, refine)
+            out = []
+            for q in pairs:
+                out += _worker_run([q], refine)
+                progress.update(1)
+            return out
         size = max(1, len(pairs) // (4 * self.workers))
         chunks = [pairs[i : i + size] for i in range(0, len(pairs), size)]
-        parts = self._pool.map(_worker_run, chunks, [refine] * len(chunks))
-        return [r for part in parts for r in part]
+        out = []
+        for part in self._pool.map(_worker_run, chunks, [refine] * len(chunks)):  # in order
+            out += part
+            if progress is not None:
+                progress.update(len(part))
+        return out
 
     def close(self) -> None:
         if self._pool is not None:
@@ -212,7 +228,7 @@ def ood_latents(n: int, latent: int, cfg: EvalConfig, id_poses: int | None = Non
 
 
 def ood_conditioning(
-    spec, n: int | None, seed: int, noise: float, prior=None
+    spec, n: int | None, seed: int, noise: float, prior=None, body: str | None = None
 ) -> tuple[np.ndarray, str, list[str]]:
     """(poses (n, 24, 3) axis-angle, a description, one name per pose): single-person OOD poses.
 
@@ -221,7 +237,8 @@ def ood_conditioning(
     *.npz), or a data set folder (its people). The real set is never perturbed: n = None takes
     all of it, a smaller n an evenly spaced subset (in name order), a larger n is refused. Other
     sets are taken in order (n = None: OOD_REPEAT_POSES); when there are fewer than n poses,
-    repeats get per-joint noise N(0, noise²) and a "~k" suffix on their name.
+    repeats get per-joint noise N(0, noise²) and a "~k" suffix on their name. body: the
+    command line's body spec for a data set folder (`io.dataset_folder.load_dataset`).
     """
     from gnochi_core.io.posefile import read_pose
 
@@ -260,7 +277,7 @@ def ood_conditioning(
         if p.is_dir() and (p / "manifest.json").is_file():
             from gnochi_core.io.dataset_folder import load_dataset
 
-            ds = load_dataset(p)
+            ds = load_dataset(p, body=body)
             poses = np.concatenate([ds["a_axis_angle"], ds["b_axis_angle"]])
             names = [f"a{i}" for i in range(len(ds))] + [f"b{i}" for i in range(len(ds))]
             desc = f"people of data set {p}"
@@ -322,12 +339,14 @@ def generation_metrics(
     checker: PairChecker,
     label: str = "",
     refine=None,
+    progress=None,
 ) -> dict:
     """theta_c_6d (P, 23, 6), latents (P, N, latent): collision, plausibility and diversity.
 
     refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r), when given, replaces each decoded R before
     it is measured. The row also holds ``inside_rate`` and ``samples``: per sample, in
-    (pose, sample) order, its ``inter_cm3``, ``iou`` and ``contact``."""
+    (pose, sample) order, its ``inter_cm3``, ``iou`` and ``contact``. `progress`: see
+    `PairChecker.map`."""
     p0 = body.rest_joints()[0]
     pairs = []
     for i in range(len(theta_c_6d)):
@@ -336,7 +355,7 @@ def generation_metrics(
         aa_c, t_c = conditioning_pose(theta_c_6d[i], p0)
         pairs += [(aa_c, t_c, aa_r[k], t_r[k]) for k in range(len(aa_r))]
     t0 = time.perf_counter()
-    checks = checker.map(pairs, refine)
+    checks = checker.map(pairs, refine, progress)
     log.info(
         "eval %s: %d %sexact checks in %.1f s",
         label,
@@ -389,17 +408,19 @@ def evaluate(
     cfg: EvalConfig = EvalConfig(),
     checker: PairChecker | None = None,
     refine=None,
+    progress: bool = False,
 ) -> dict:
     """Table 1 for `variants` ({name: loader.Models}). Returns the eval JSON layout, plus
     ``samples``: {"id"|"ood": {row: per-sample inter_cm3, iou, contact}}.
 
     test_ds None: no ID rows (OOD only). refine: see `generation_metrics`; with variant d it
     adds the row `REFINED` on the same samples. `checker` defaults to exact checks in this
-    process on the data set's body (the open body without a data set)."""
+    process on the data set's body (the open body without a data set). progress: report the
+    exact checks done over every row, with an ETA, on stderr (`util.progress.Progress`)."""
     if checker is None:
         spec = "open" if test_ds is None else test_ds.manifest.get("body", "open")
         with PairChecker(spec) as c:
-            return evaluate(variants, test_ds, ood_aa, body, energy_prior, cfg, c, refine)
+            return evaluate(variants, test_ds, ood_aa, body, energy_prior, cfg, c, refine, progress)
     if not variants:
         raise ValueError("no variants to evaluate")
     if test_ds is None and ood_aa is None:
@@ -420,30 +441,35 @@ def evaluate(
     rows = [(n, n, None) for n in VARIANTS if n in variants]
     if refine is not None and "d" in variants:
         rows.append((REFINED, "d", refine))
-    for name, v, ref in rows:
-        m = variants[v]
-        t0 = time.perf_counter()
-        if test_ds is not None:
-            row = (
-                {k: None for k in METRIC_KEYS}
-                if ref is not None
-                else reconstruction_metrics(m, test_ds, body, cfg)
-            )
-            row.update(
-                generation_metrics(
-                    m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id", ref
+    per_row = cfg.samples * (len(sel) + (0 if ood_aa is None else len(ood_aa)))
+    bar = Progress(
+        len(rows) * per_row, "gnochi eval: checked", unit="samples", enabled=bool(progress)
+    )
+    with bar:
+        for name, v, ref in rows:
+            m = variants[v]
+            t0 = time.perf_counter()
+            if test_ds is not None:
+                row = (
+                    {k: None for k in METRIC_KEYS}
+                    if ref is not None
+                    else reconstruction_metrics(m, test_ds, body, cfg)
                 )
-            )
-            samples["id"][name] = row["samples"]
-            out["id"][name] = {k: row[k] for k in METRIC_KEYS}
-        if ood_aa is not None:
-            row = generation_metrics(
-                m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood", ref
-            )
-            row["conditioning_prior_energy"] = c_energy
-            samples["ood"][name] = row["samples"]
-            out["ood"][name] = {k: row.get(k) for k in OOD_KEYS}
-        log.info("eval %s: %.1f s", name, time.perf_counter() - t0)
+                row.update(
+                    generation_metrics(
+                        m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id", ref, bar
+                    )
+                )
+                samples["id"][name] = row["samples"]
+                out["id"][name] = {k: row[k] for k in METRIC_KEYS}
+            if ood_aa is not None:
+                row = generation_metrics(
+                    m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood", ref, bar
+                )
+                row["conditioning_prior_energy"] = c_energy
+                samples["ood"][name] = row["samples"]
+                out["ood"][name] = {k: row.get(k) for k in OOD_KEYS}
+            log.info("eval %s: %.1f s", name, time.perf_counter() - t0)
     out["config"] = asdict(cfg)
     out["counts"] = {
         "id_poses": int(len(sel)),

@@ -100,7 +100,7 @@ def train_capfix(
     for m in (decoder, prior):
         m.requires_grad_(False)
         m.eval()
-    ds = load_split(data, "train")
+    ds = load_split(data, "train", body=body)
     bd = body_for(ds, body)
     poser = PairPoser(bd, "moments" if bd.posedirs is None else "dense", 0, cfg.seed)
     D_T_np, dt_info = tolerance_from_data(ds, bd, cfg.tolerance_quantile, seed=cfg.seed)

@@ -125,7 +125,7 @@ def train_cvae(
     set_threads(cfg.threads)
     torch.manual_seed(cfg.seed)  # network initialisation (the loop reseeds for batches)
     out_dir = Path(out_dir)
-    ds = load_split(data, "train")
+    ds = load_split(data, "train", body=body)
     bd = body_for(ds, body)
     p0 = rest_joints(bd)[0]
     labels = ()
@@ -154,7 +154,7 @@ def train_cvae(
         D_T_np, dt_info = tolerance_from_data(ds, bd, cfg.tolerance_quantile, seed=cfg.seed)
         D_T = torch.as_tensor(D_T_np, dtype=torch.float32)
     val = None
-    test = load_split(data, "test", required=False)
+    test = load_split(data, "test", required=False, body=body)
     if test is not None and cfg.val_pairs > 0:
         vf = pair_features(test, p0, variant0_only=False, labels=labels)
         pick = np.random.default_rng(cfg.seed).permutation(len(vf))[: cfg.val_pairs]

@@ -17,8 +17,12 @@ from gnochi_core.models.train.common import code_version
 log = logging.getLogger("gnochi.train")
 
 
-def load_split(data: str | Path, split: str, required: bool = True) -> Dataset | None:
-    ds = load_dataset(data, split)
+def load_split(
+    data: str | Path, split: str, required: bool = True, body: str | None = None
+) -> Dataset | None:
+    """One split of a data set; `body` (a body spec from the command line) replaces the
+    manifest's body name."""
+    ds = load_dataset(data, split, body=body)
     if len(ds) == 0:
         if required:
             raise ValueError(
