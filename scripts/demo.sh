@@ -5,5 +5,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh .venv-run ''
-# CapFix (the shipped variant d) then the exact SDF refine: exact Inter <= 1 cm³, contact kept.
-.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --refine --out out/demo --overwrite
+# CapFix (the shipped variant d) then the exact SDF refine (the default): exact Inter <= 1 cm³,
+# contact kept.
+.venv-run/bin/gnochi generate --pose "${1:-hug_open}" --samples 8 --seed 0 --out out/demo --overwrite

@@ -161,3 +161,22 @@ def missing_extra(e: ModuleNotFoundError, verb: str) -> str | None:
         return None
     pkg, extra = EXTRA_OF[top]
     return f"gnochi {verb} needs {pkg}, which this install lacks: {_install_hint([extra])}"
+
+
+def add_refine_flags(p, what: str) -> None:
+    """--refine (the default, kept for old scripts) / --no-refine: the exact refine of `what`
+    ("R, C held fixed", "every frame"): exact Inter <= 1 cm³, contact kept."""
+    refine = p.add_mutually_exclusive_group()
+    refine.add_argument(
+        "--refine",
+        dest="refine",
+        action="store_true",
+        default=True,
+        help=f"exact SDF refine of {what}: exact Inter <= 1 cm3, contact kept (the default)",
+    )
+    refine.add_argument(
+        "--no-refine",
+        dest="refine",
+        action="store_false",
+        help="skip the exact refine (faster; the reactions may intersect C)",
+    )

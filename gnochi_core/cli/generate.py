@@ -1,4 +1,10 @@
-"""`gnochi generate --pose P --samples N --seed S --out O [--no-fix] [--refine] [--touch T]`.
+"""`gnochi generate --pose P --samples N --seed S --out O [--no-fix] [--no-refine] [--touch T]
+[--interaction L]`.
+
+Every reaction is exact-refined (`Copilot.refine`: exact Inter <= 1 cm³, contact kept) unless
+--no-refine; --refine, the default, is accepted too. --interaction L decodes every reaction
+for the interaction L (`Copilot.interactions`: "any", the default, or a label of
+label-conditioned weights), and the refine then also makes L's declared contacts.
 
 Writes into O: sample_NNN.json (R's world pose, gnochi-pose/1), sample_NNN.glb (C purple + R
 green), sheet.png (all samples), summary.json (the --json object). O must be new, empty or
@@ -22,7 +28,7 @@ import re
 import time
 from pathlib import Path
 
-from gnochi_core.cli.argtypes import whole
+from gnochi_core.cli.argtypes import add_refine_flags, whole
 
 log = logging.getLogger(__name__)
 
@@ -58,12 +64,18 @@ def add_arguments(p):
     p.add_argument("--seed", type=whole("--seed", 0, 4294967295), default=0)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-fix", dest="fix", action="store_false", help="skip CapFix")
-    p.add_argument("--refine", action="store_true", help="exact SDF refine of R (C held fixed)")
+    add_refine_flags(p, "R, C held fixed")
+    p.add_argument(
+        "--interaction",
+        default="any",
+        help="the interaction to decode: 'any' (default: the copilot chooses per sample) or a "
+        "label of the weights (e.g. hug; an unknown one lists the valid ones)",
+    )
     p.add_argument(
         "--touch",
         help="contact targets C_REGION:R_REGION[,...] (regions of gnochi_core/body/regions.toml, "
-        "e.g. left_shoulder_top:right_palm) or an interaction label; implies --refine, which "
-        "then also pulls each target within 1 cm, or says per reaction why it could not",
+        "e.g. left_shoulder_top:right_palm) or an interaction label; the refine then also "
+        "pulls each target within 1 cm, or says per reaction why it could not (needs the refine)",
     )
     p.add_argument("--weights", default=None, help="weights folder (default: the shipped weights)")
     p.add_argument("--body", default="open", help="'open' (default), 'smpl', or a body file")
@@ -203,7 +215,10 @@ def run(args) -> dict:
 
         if args.touch not in label_names():
             parse_touch(args.touch)  # a bad region fails here, before anything is loaded
-        args.refine = True
+        if not args.refine:
+            raise ValueError(
+                "--touch needs the exact refine, which makes the contact; drop --no-refine"
+            )
     if str(args.pose).lower().endswith(".bvh"):
         return _run_bvh(args)
     if args.frame is not None or args.frames is not None:
@@ -220,8 +235,15 @@ def run(args) -> dict:
     pose_c = resolve_pose(args.pose)
     t0 = time.perf_counter()
     cp = Copilot.from_files(body=args.body, weights=args.weights)
+    cp.check_interaction(args.interaction)
     reactions = cp.generate(
-        pose_c, n=args.samples, seed=args.seed, fix=args.fix, refine=args.refine, touch=args.touch
+        pose_c,
+        n=args.samples,
+        seed=args.seed,
+        fix=args.fix,
+        refine=args.refine,
+        touch=args.touch,
+        interaction=args.interaction,
     )
     seconds = time.perf_counter() - t0
     plan.prepare(_sample_names(len(reactions), args.png))
@@ -231,6 +253,7 @@ def run(args) -> dict:
         "seed": args.seed,
         "fix": args.fix,
         "refine": args.refine,
+        "interaction": args.interaction,
         "samples": samples,
         "seconds": seconds,
         "out": str(args.out),
@@ -278,6 +301,7 @@ def _run_bvh(args) -> dict:
     plan = plan_generate_out(args, pose_inputs(args))  # refuse before anything is written
     t0 = time.perf_counter()
     cp = Copilot.from_files(body=args.body, weights=args.weights)
+    cp.check_interaction(args.interaction)
     poses, info = import_bvh_poses(path, cp.body, frames=idx, bvh=bvh)
     plan.prepare([f"{d}/{n}" for d in folders for n in names] + ["summary.json"])
     frames = []
@@ -293,6 +317,7 @@ def _run_bvh(args) -> dict:
             fix=args.fix,
             refine=args.refine,
             touch=args.touch,
+            interaction=args.interaction,
         )
         seconds = time.perf_counter() - t1
         write_pose(out / "conditioning.json", pose_c)

@@ -40,11 +40,11 @@ class Refiner:
     The penalty resolver alone stops at its step limit, and 1.7% of ID samples that start
     deep inside C (up to 17,000 cm³) end above 1 cm³. So each stage's result is measured on
     the exact check's lattice (numpy winding numbers), and the first that keeps the promise
-    (Inter <= 1 cm³, and in contact when R was) is returned:
+    (Inter <= 1 cm³, and in contact when R was or `run`'s keep_contact asks) is returned:
 
     1. ``resolver``: one resolver pass; 2. ``resolver x2``: a second pass from where the
-    first stopped (at its step limit); 3. ``input``: R as given, when it already kept the
-    promise and the resolver pushed it out of contact; 4. ``backstop+resolver`` /
+    first stopped (at its step limit); 3. ``input``: R as given, when it is valid and
+    touching and the resolver pushed it out of contact; 4. ``backstop+resolver`` /
     ``backstop``: R (the passes' best) translated rigidly, horizontally, the least distance
     that clears it (`push_out`), then a resolver pass from there, kept when it is still
     valid and touching; 5. ``pull-in``: a valid R out of contact slid back towards C until
@@ -162,15 +162,19 @@ class Refiner:
         return res.axis_angle_b, res.transl_b, int(res.steps)
 
     # -------------------------------------------------------------- the stages
-    def run(self, aa0, t0):
+    def run(self, aa0, t0, keep_contact: bool | None = None):
         """R (aa0 (24, 3), t0 (3,), world) refined: (aa, t, info). info: refine_stage (which
         stage answered, see the class), refine_steps (resolver steps, all passes),
-        refine_backstop_m (rigid distance moved), refine_inter_cm3 (exact, final)."""
+        refine_backstop_m (rigid distance moved), refine_inter_cm3 (exact, final).
+
+        keep_contact: whether the result must touch C; None: when R as given touches C
+        (`gnochi resolve` passes whether the pair touched before its own resolver ran)."""
         steps, limit = 0, REFINE_INTER_CM3
         # the input is measured only when a result is out of contact (touching input must
         # stay touching) or the stages fall back on it: most refines never need it
         i0 = once(lambda: self.inter(aa0, t0))
-        was_touching = once(lambda: self.touching(aa0, t0, i0()))
+        touching0 = once(lambda: self.touching(aa0, t0, i0()))
+        must_touch = touching0 if keep_contact is None else (lambda: bool(keep_contact))
 
         def done(stage, aa, t, inter, moved=0.0):
             return (
@@ -185,7 +189,7 @@ class Refiner:
             )
 
         def keeps(aa, t, inter):
-            return inter <= limit and (self.touching(aa, t, inter) or not was_touching())
+            return inter <= limit and (self.touching(aa, t, inter) or not must_touch())
 
         aa, t, n = self.resolve(aa0, t0)
         steps += n
@@ -199,7 +203,7 @@ class Refiner:
             if keeps(aa, t, second[0]):
                 return done("resolver x2", aa, t, second[0])
             best = min(best, second, key=lambda c: c[0])
-        if i0() <= limit and was_touching():
+        if i0() <= limit and touching0():
             return done("input", aa0, t0, i0())
         inter, aa, t = best
         d0 = self.direction(aa, t)
