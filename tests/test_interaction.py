@@ -192,3 +192,45 @@ def test_json_of_train_names_the_variant(trained, tmp_path):
                              "--cvae", str(trained["w"] / "cvae_e.npz"), "--prior",
                              str(trained["w"] / "prior.npz"), "--max-steps", "2",
                              "--json")[1])["variant"] == "e"  # fmt: skip
+
+
+def test_eval_has_a_row_for_e_and_label_realization(trained, tmp_path):
+    md = tmp_path / "table.md"
+    rc, out, err = gnochi(
+        "eval", "--weights", str(trained["w"]), "--no-id", "--ood", "examples",
+        "--ood-poses", "2", "--samples", "2", "--variants", "e", "--labels",
+        "--label-poses", "2", "--label-samples", "1", "--markdown", str(md), "--quiet", "--json",
+    )  # fmt: skip
+    assert rc == 0, err
+    r = json.loads(out)
+    assert set(r["ood"]) == {"e"} and r["ood"]["e"]["inter_cm3"] >= 0
+    rows = r["labels"]["e"]
+    assert set(rows) == {"hug", "back_to_back", "mean"}
+    assert rows["hug"]["n"] == 2 and 0.0 <= rows["hug"]["rate"] <= 1.0
+    assert rows["mean"] == pytest.approx((rows["hug"]["rate"] + rows["back_to_back"]["rate"]) / 2)
+    text = md.read_text()
+    assert "(e) cVAE (L_rec, L_KL) + labels + CapFix" in text and "| hug |" in text
+
+
+def test_eval_labels_needs_labelled_weights(tmp_path):
+    rc, out, err = gnochi("eval", "--no-id", "--variants", "d", "--labels", "--ood-poses", "1")
+    assert rc == 2 and "--labels" in err and "variant e" in err and "Traceback" not in err
+
+
+def test_generate_interaction_flag(trained, tmp_path):
+    out = tmp_path / "g"
+    rc, text, err = gnochi(
+        "generate", "--pose", "standing", "--samples", "2", "--weights", str(trained["w"]),
+        "--interaction", "back_to_back", "--no-refine", "--no-png", "--out", str(out), "--json",
+    )  # fmt: skip
+    assert rc == 0, err
+    r = json.loads(text)
+    assert r["interaction"] == "back_to_back"
+    assert [s["interaction"] for s in r["samples"]] == ["back_to_back"] * 2
+    bad = tmp_path / "bad"
+    rc, _, err = gnochi(
+        "generate", "--pose", "standing", "--samples", "1", "--weights", str(trained["w"]),
+        "--interaction", "tango", "--no-refine", "--out", str(bad),
+    )  # fmt: skip
+    assert rc == 2 and "valid: any, hug, back_to_back" in err and "Traceback" not in err
+    assert not bad.exists() or not any(bad.iterdir())

@@ -1,8 +1,11 @@
 """`gnochi eval [--weights W] [--data D | --no-id] [--ood O] [--refine] [--json] [--markdown M] [--overwrite]`: the paper's Table 1.
 
 Rows: every variant whose weights are in W (default: the shipped weights, variants b and d):
-a = W/cvae_a.npz, b = W/cvae.npz, c = W/cvae_c.npz, d = W/cvae.npz + W/capfix.npz; with
---refine also "(d) + refine", d's samples after the Copilot's exact refine.
+a = W/cvae_a.npz, b = W/cvae.npz, c = W/cvae_c.npz, d = W/cvae.npz + W/capfix.npz,
+e = W/cvae_e.npz + W/capfix_e.npz (label-conditioned; its samples are "any", with labels drawn
+as --any-mode says); with --refine also "(d) + refine", d's samples after the Copilot's exact
+refine. --labels adds, for e, the label realization per label (`models.label_eval`) on
+--label-poses OOD poses x --label-samples reactions per label.
 ID: conditioning poses from D's test split (--no-id skips them, and then D is optional);
 OOD: --ood ('real' = the shipped CMU poses, all of them, unperturbed (default); 'examples' =
 the shipped example poses perturbed; 'prior' = prior samples; pose files, a folder, a data set).
@@ -23,6 +26,8 @@ import logging
 import time
 from pathlib import Path
 
+from gnochi_core.cli.argtypes import whole
+
 log = logging.getLogger(__name__)
 
 
@@ -39,7 +44,32 @@ def add_arguments(p):
     p.add_argument("--no-ood", action="store_true", help="skip the OOD rows")
     p.add_argument("--no-id", action="store_true", help="skip the ID rows (no data set needed)")
     p.add_argument(
-        "--variants", default="a,b,c,d", help="comma-separated subset of a,b,c,d (those present)"
+        "--variants",
+        default="a,b,c,d,e",
+        help="comma-separated subset of a,b,c,d,e (those present)",
+    )
+    p.add_argument(
+        "--any-mode",
+        choices=("classifier", "token"),
+        default="classifier",
+        help="variant e's 'any': labels drawn from p(label | θ_C) (default) or the 'any' slot",
+    )
+    p.add_argument(
+        "--labels",
+        action="store_true",
+        help="variant e: label realization per label on the OOD poses (no refine)",
+    )
+    p.add_argument(
+        "--label-poses",
+        type=whole("--label-poses", 1, 10_000),
+        default=24,
+        help="OOD poses for --labels",
+    )
+    p.add_argument(
+        "--label-samples",
+        type=whole("--label-samples", 1, 100),
+        default=2,
+        help="reactions per pose and label for --labels",
     )
     p.add_argument(
         "--refine",
@@ -87,10 +117,10 @@ def run(args) -> dict:
         PairChecker,
         evaluate,
         ood_conditioning,
-        table_markdown,
     )
     from gnochi_core.models.loader import load_models, variant_file
     from gnochi_core.models.prior import VPOSER_ENV, load_prior
+    from gnochi_core.models.results_table import table_markdown
     from gnochi_core.models.weights_io import default_weights_dir
     from gnochi_core.util.files import atomic_write_json, atomic_write_text
 
@@ -118,7 +148,7 @@ def run(args) -> dict:
     if not variants:
         raise FileNotFoundError(
             f"{folder}: no weights for variants {','.join(wanted)} (expected "
-            "cvae.npz, cvae_a.npz, cvae_c.npz, capfix.npz)"
+            "cvae.npz, cvae_a.npz, cvae_c.npz, capfix.npz, cvae_e.npz)"
         )
     test = None
     if not args.no_id:
@@ -153,7 +183,15 @@ def run(args) -> dict:
         ood_poses=args.ood_poses,
         rec_pairs=args.rec_pairs,
         seed=args.seed,
+        any_mode=args.any_mode,
     )
+    if args.labels and ("e" not in variants or not variants["e"].labels):
+        raise ValueError(
+            f"--labels measures the label-conditioned variant e: {folder} has no labelled "
+            "cvae_e.npz (train it with `gnochi train cvae --variant e`)"
+        )
+    if args.labels and args.no_ood:
+        raise ValueError("--labels measures on the OOD poses: drop --no-ood")
     ood_aa, ood_desc, ood_names = (None, None, None)
     if not args.no_ood:
         ood_aa, ood_desc, ood_names = ood_conditioning(
@@ -170,6 +208,20 @@ def run(args) -> dict:
         result = evaluate(
             variants, test, ood_aa, body, energy_prior, cfg, checker, refine, not args.quiet
         )
+    if args.labels:
+        from gnochi_core.models.label_eval import label_realization_rows
+
+        result["labels"] = {
+            "e": label_realization_rows(
+                variants["e"],
+                ood_aa,
+                body,
+                LabelRealizer(body),
+                args.label_poses,
+                args.label_samples,
+                args.seed,
+            )
+        }
     samples = result.pop("samples")
     result["meta"] = {
         "weights": str(folder),
@@ -182,7 +234,12 @@ def run(args) -> dict:
     }
     check_outputs(args, eval_inputs(args, folder))  # nothing appeared there meanwhile
     if args.markdown:
-        atomic_write_text(args.markdown, table_markdown(result))
+        text = table_markdown(result)
+        if result.get("labels"):
+            from gnochi_core.models.label_eval import label_table_markdown
+
+            text += "\n" + label_table_markdown(result["labels"])
+        atomic_write_text(args.markdown, text)
         result["meta"]["markdown"] = str(args.markdown)
     if args.per_sample:
         atomic_write_json(
@@ -266,6 +323,22 @@ def check_outputs(args, inputs) -> None:
             raise ValueError(f"{fa} and {fb} name the same file {a}; give each its own path")
 
 
+class LabelRealizer:
+    """realize(verts_c, verts_r, label) -> `copilot.touch.label_realization`'s dict, on the
+    body's faces and regions (the CLI hands it to `models.label_eval`)."""
+
+    def __init__(self, body):
+        from gnochi_core.body.regions import body_regions
+
+        self.faces = body.faces
+        self.regions = body_regions(body.data)
+
+    def __call__(self, verts_c, verts_r, label):
+        from gnochi_core.copilot.touch import label_realization
+
+        return label_realization(verts_c, verts_r, self.faces, self.regions, label)
+
+
 class ExactRefine:
     """refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r): `Copilot.refine` of R against C (the exact
     refine of `generate --refine`), for `evaluate`'s (d) + refine row. Picklable: each process
@@ -290,7 +363,7 @@ class ExactRefine:
 
 
 def format_text(r: dict) -> str:
-    from gnochi_core.models.evaluate import table_text
+    from gnochi_core.models.results_table import table_text
 
     m = r.get("meta", {})
     tail = f"\nweights {m.get('weights')}; prior energy by the {m.get('prior')} prior; OOD: {m.get('ood')}"

@@ -115,12 +115,15 @@ class Copilot:
         return cls.from_files()
 
     @classmethod
-    def from_files(cls, body: str = "open", weights=None, variant: str = "d") -> "Copilot":
+    def from_files(cls, body: str = "open", weights=None, variant: str | None = None) -> "Copilot":
         """A user's body ('open', 'smpl' via GNOCHI_SMPL_PATH, or a body/SMPL file) and weights
-        (a folder written by `gnochi train`, or None for the shipped ones)."""
+        (a folder written by `gnochi train`, or None for the shipped ones). variant None: e
+        (the label-conditioned cVAE) when the folder has cvae_e.npz, else d."""
         from gnochi_core.body.registry import load_body_data
-        from gnochi_core.models.loader import load_models
+        from gnochi_core.models.loader import default_variant, load_models
 
+        if variant is None:
+            variant = default_variant(weights)
         return cls(Body(load_body_data(body)), load_models(weights, variant=variant))
 
     @property
@@ -250,9 +253,8 @@ class Copilot:
         if interaction != ANY or not labels or self.any_mode == "token":
             return [interaction] * n
         theta_c, _ = self._theta_c(_check_pose(pose_c))
-        p = self.models.decoder.label_probs(theta_c)
         rng = rng if rng is not None else np.random.default_rng(0)
-        return [labels[i] for i in rng.choice(len(labels), size=n, p=p)]
+        return [labels[i] for i in self.models.draw_labels(theta_c, n, rng)]
 
     def decode_poses(self, pose_c: Pose, z, fix: bool = True, labels=None):
         """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3)).
@@ -298,9 +300,9 @@ class Copilot:
             self.check_interaction(name)
         if not vocab:
             return None
-        from gnochi_core.models.cvae import label_index, label_onehot
+        from gnochi_core.models.cvae import label_index
 
-        return label_onehot(vocab, [label_index(vocab, x) for x in names])
+        return self.models.label_input([label_index(vocab, x) for x in names])
 
     def refine(
         self,

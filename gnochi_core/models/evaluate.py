@@ -1,7 +1,9 @@
 """The paper's Table 1 (5): reconstruction, collision, plausibility and diversity per variant.
 
 Rows are the variants found in a weights folder (`loader.VARIANT_FILES`): a, b, c (cVAE
-alone) and d (cVAE b + CapFix). Columns (the `eval` JSON keys of docs/contracts.md, "CLI
+alone), d (cVAE b + CapFix) and e (the label-conditioned cVAE + its CapFix; L_rec decodes
+each test pair with its own label, the samples with labels drawn for "any" as the Copilot
+draws them, `EvalConfig.any_mode`). Columns (the `eval` JSON keys of docs/contracts.md, "CLI
 verbs"; their definitions are under "Metrics"):
 
 - ``l_rec_e3``: L_rec x 10³, mean squared vertex error (m², mean over vertices and
@@ -45,7 +47,7 @@ from gnochi_core.util.progress import Progress
 
 log = logging.getLogger("gnochi.eval")
 
-VARIANTS = ("a", "b", "c", "d")
+VARIANTS = ("a", "b", "c", "d", "e")
 REFINED = "d_refine"  # the row of d's samples after the exact refine
 ROWS = VARIANTS + (REFINED,)
 VARIANT_LABELS = {
@@ -53,6 +55,7 @@ VARIANT_LABELS = {
     "b": ("cVAE (L_rec, L_KL)", "Yes"),
     "c": ("cVAE (L_rec, L_KL, L_col)", "Yes"),
     "d": ("cVAE (L_rec, L_KL) + CapFix", "Yes"),
+    "e": ("cVAE (L_rec, L_KL) + labels + CapFix", "Yes"),
     REFINED: ("cVAE (L_rec, L_KL) + CapFix + exact refine", "Yes"),
 }
 ROW_NAMES = {REFINED: "(d) + refine:"}
@@ -75,6 +78,7 @@ class EvalConfig:
     rec_pairs: int = 2000  # ID test pairs for L_rec / E_r / E_t (all when fewer)
     ood_noise: float = 0.1  # rad, per-joint noise that perturbs repeated OOD poses
     seed: int = 0
+    any_mode: str = "classifier"  # variant e: "any" draws labels from p(label | θ_C), or "token"
 
 
 # ----------------------------------------------------------------------------- exact checks
@@ -308,14 +312,15 @@ def ood_conditioning(
 def reconstruction_metrics(models, test_ds, body: Body, cfg: EvalConfig) -> dict:
     """L_rec, E_r, E_t (x 10³) from the encoder posterior mean on ID test pairs."""
     p0 = body.rest_joints()[0]
-    f = pair_features(test_ds, p0)
+    f = pair_features(test_ds, p0, labels=models.labels)
     if len(f) > cfg.rec_pairs:
         f = f.take(np.sort(np.random.default_rng(cfg.seed).permutation(len(f))[: cfg.rec_pairs]))
     rec, er, et = [], [], []
     for s in range(0, len(f), 100):
         sl = slice(s, s + 100)
-        mu, _ = models.encoder(f.theta_c[sl], f.theta_r[sl], f.r_r[sl], f.t_r[sl])
-        th, rot, tr = models.react(f.theta_c[sl], mu, fix=True)
+        lab = models.label_input(f.label[sl])
+        mu, _ = models.encoder(f.theta_c[sl], f.theta_r[sl], f.r_r[sl], f.t_r[sl], lab)
+        th, rot, tr = models.react(f.theta_c[sl], mu, fix=True, label=lab)
         aa_hat, t_hat = reaction_pose(th, rot, tr, p0)
         aa_gt, t_gt = reaction_pose(f.theta_r[sl], f.r_r[sl], f.t_r[sl], p0)
         v_hat = body.forward(aa_hat, t_hat).vertices
@@ -340,17 +345,27 @@ def generation_metrics(
     label: str = "",
     refine=None,
     progress=None,
+    any_mode: str = "classifier",
+    seed: int = 0,
 ) -> dict:
     """theta_c_6d (P, 23, 6), latents (P, N, latent): collision, plausibility and diversity.
+    Labelled weights decode pose i's samples with labels drawn for "any" (`Models.draw_labels`,
+    generator seeded by (seed, i)); the row's samples then also hold their ``label``.
 
     refine(aa_c, t_c, aa_r, t_r) -> (aa_r, t_r), when given, replaces each decoded R before
     it is measured. The row also holds ``inside_rate`` and ``samples``: per sample, in
     (pose, sample) order, its ``inter_cm3``, ``iou`` and ``contact``. `progress`: see
     `PairChecker.map`."""
     p0 = body.rest_joints()[0]
-    pairs = []
+    pairs, drawn = [], []
     for i in range(len(theta_c_6d)):
-        th, rot, tr = models.react(theta_c_6d[i], latents[i], fix=True)
+        slots = models.draw_labels(
+            theta_c_6d[i], len(latents[i]), np.random.default_rng([seed, 2, i]), any_mode
+        )
+        drawn += [(models.labels + ("any",))[k] for k in slots]
+        th, rot, tr = models.react(
+            theta_c_6d[i], latents[i], fix=True, label=models.label_input(slots)
+        )
         aa_r, t_r = reaction_pose(th, rot, tr, p0)
         aa_c, t_c = conditioning_pose(theta_c_6d[i], p0)
         pairs += [(aa_c, t_c, aa_r[k], t_r[k]) for k in range(len(aa_r))]
@@ -395,6 +410,7 @@ def generation_metrics(
             "inter_cm3": inter.tolist(),
             "iou": [r["iou"] for r in checks],
             "contact": [bool(r["contact"]) for r in checks],
+            **({"label": drawn} if models.labels else {}),
         },
     }
 
@@ -457,14 +473,34 @@ def evaluate(
                 )
                 row.update(
                     generation_metrics(
-                        m, f_id.theta_c, z_id, body, energy_prior, checker, f"{name}/id", ref, bar
+                        m,
+                        f_id.theta_c,
+                        z_id,
+                        body,
+                        energy_prior,
+                        checker,
+                        f"{name}/id",
+                        ref,
+                        bar,
+                        cfg.any_mode,
+                        cfg.seed,
                     )
                 )
                 samples["id"][name] = row["samples"]
                 out["id"][name] = {k: row[k] for k in METRIC_KEYS}
             if ood_aa is not None:
                 row = generation_metrics(
-                    m, th_ood, z_ood, body, energy_prior, checker, f"{name}/ood", ref, bar
+                    m,
+                    th_ood,
+                    z_ood,
+                    body,
+                    energy_prior,
+                    checker,
+                    f"{name}/ood",
+                    ref,
+                    bar,
+                    cfg.any_mode,
+                    cfg.seed + 1,
                 )
                 row["conditioning_prior_energy"] = c_energy
                 samples["ood"][name] = row["samples"]
@@ -485,87 +521,3 @@ def _matrix(aa):
     from gnochi_core.body.rotations import axis_angle_to_matrix
 
     return axis_angle_to_matrix(np.asarray(aa, np.float64))
-
-
-# ----------------------------------------------------------------------------- tables
-_COLS = [("l_rec_e3", "L_rec×10³"), ("e_r_e3", "E_r×10³"), ("e_t_e3", "E_t×10³"),
-         ("inter_cm3", "Inter (cm³)"), ("iou_e3", "IoU×10³"), ("prior_energy", "Prior energy"),
-         ("contact_rate", "Contact"), ("diversity_m", "Diversity (m)")]  # fmt: skip
-_OOD_COLS = [c for c in _COLS if c[0] not in ("l_rec_e3", "e_r_e3", "e_t_e3")] + [
-    ("inside_rate", f"Inside (>{INSIDE_CM3:.0f} cm³)"),
-    ("conditioning_prior_energy", "C prior energy"),
-]
-
-
-def _fmt(v, key: str) -> str:
-    if v is None:
-        return "–"
-    if key in ("contact_rate", "inside_rate"):
-        return f"{100 * v:.1f}%"
-    return f"{v:.3f}"
-
-
-def table_rows(result: dict, split: str) -> list[list[str]]:
-    cols = _COLS if split == "id" else _OOD_COLS
-    rows = []
-    for name in ROWS:
-        if name in result.get(split, {}):
-            label, aug = VARIANT_LABELS[name]
-            r = result[split][name]
-            rows.append(
-                [f"{ROW_NAMES.get(name, f'({name})')} {label}", aug]
-                + [_fmt(r.get(k), k) for k, _ in cols]
-            )
-    return rows
-
-
-def table_markdown(result: dict) -> str:
-    """Table 1 as Markdown: one table for ID, one for OOD (when present)."""
-    parts = []
-    for split, title, cols in (
-        ("id", "In-distribution (ID)", _COLS),
-        ("ood", "Out-of-distribution (OOD)", _OOD_COLS),
-    ):
-        rows = table_rows(result, split)
-        if not rows:
-            continue
-        head = ["Method", "Data aug."] + [c for _, c in cols]
-        lines = [
-            f"**{title}**",
-            "",
-            "| " + " | ".join(head) + " |",
-            "|" + "|".join(["---"] * 2 + ["---:"] * len(cols)) + "|",
-        ]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        parts.append("\n".join(lines))
-    c = result.get("counts", {})
-    if c:
-        n, ood = result["config"]["samples"], result.get("meta", {}).get("ood")
-        said = (
-            [f"ID: {c['id_poses']} conditioning poses × {n} samples"] if c.get("id_poses") else []
-        )
-        if c.get("ood_poses"):
-            said.append(f"OOD: {c['ood_poses']} poses × {n} samples" + (f" ({ood})" if ood else ""))
-        parts.append("; ".join(said) + ".")
-    return "\n\n".join(parts) + "\n"
-
-
-def _fixed(row: list[str], widths: list[int]) -> str:
-    return "  ".join(x.ljust(widths[i]) if i < 2 else x.rjust(widths[i]) for i, x in enumerate(row))
-
-
-def table_text(result: dict) -> str:
-    """Table 1 as fixed-width text for the terminal."""
-    parts = []
-    for split, title, cols in (
-        ("id", "In-distribution (ID)", _COLS),
-        ("ood", "Out-of-distribution (OOD)", _OOD_COLS),
-    ):
-        rows = table_rows(result, split)
-        if not rows:
-            continue
-        head = ["Method", "Aug"] + [c for _, c in cols]
-        w = [max(len(head[i]), *(len(r[i]) for r in rows)) for i in range(len(head))]
-        lines = [_fixed(head, w), "  ".join("-" * x for x in w)] + [_fixed(r, w) for r in rows]
-        parts.append("\n".join([title] + lines))
-    return "\n\n".join(parts)

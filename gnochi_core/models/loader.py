@@ -29,7 +29,14 @@ from gnochi_core.models.cvae import Decoder, Encoder
 from gnochi_core.models.prior import PosePrior
 from gnochi_core.models.weights_io import default_weights_dir, load_weights
 
-__all__ = ["Models", "load_models", "VARIANT_FILES", "variant_file", "capfix_file"]
+__all__ = [
+    "Models",
+    "load_models",
+    "default_variant",
+    "VARIANT_FILES",
+    "variant_file",
+    "capfix_file",
+]
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +96,24 @@ class Models:
         """The cVAE's interaction vocabulary (empty when it is not label-conditioned)."""
         return self.decoder.labels
 
+    def draw_labels(self, theta_c_6d, n: int, rng, mode: str = "classifier") -> np.ndarray:
+        """(n,) label slots for n samples of "any" to one C (theta_c_6d (23, 6)): draws from
+        p(label | θ_C) with `mode` "classifier", else the "any" slot (the last); all "any"
+        (0) for weights without labels. rng: a numpy Generator."""
+        labels = self.labels
+        if not labels or mode != "classifier":
+            return np.full(n, len(labels), dtype=np.int64)
+        p = self.decoder.label_probs(theta_c_6d)
+        return rng.choice(len(labels), size=n, p=p).astype(np.int64)
+
+    def label_input(self, slots):
+        """The decoder's one-hot label input for label slots (None for weights without labels)."""
+        if not self.labels:
+            return None
+        from gnochi_core.models.cvae import label_onehot
+
+        return label_onehot(self.labels, slots)
+
     def react(self, theta_c_6d, z, fix: bool = True, label=None):
         """Decode reactions, then apply CapFix when `fix` (and one is loaded).
 
@@ -99,6 +124,15 @@ class Models:
         if fix and self.capfix is not None:
             theta = self.capfix(theta_c_6d, theta, rot, transl)
         return theta, rot, transl
+
+
+def default_variant(path_or_dir=None) -> str:
+    """The variant inference uses from a weights folder (default: the shipped one): e when it
+    holds the label-conditioned cvae_e.npz, else d."""
+    p = Path(path_or_dir).expanduser() if path_or_dir is not None else default_weights_dir()
+    if p.suffix.lower() == ".npz":
+        return "e" if p.name == VARIANT_FILES["e"] else "d"
+    return "e" if (p / VARIANT_FILES["e"]).is_file() else "d"
 
 
 def load_models(
