@@ -2,15 +2,20 @@
 
     blender -b SHOT.blend --python batch.py -- --conditioning NAME --frames A-B --out OUT.blend
         [--samples 1] [--seed S] [--candidate 0] [--reaction NAME] [--smooth 0]
-        [--no-fix] [--no-refine] [--touch C_REGION:R_REGION[,...]] [--force] [--json]
+        [--no-fix] [--no-refine] [--touch C_REGION:R_REGION[,...]] [--interaction NAME]
+        [--force] [--json]
     gnochi blender batch --blend SHOT.blend --conditioning NAME --frames A-B --out OUT.blend ...
 
 One latent z for the whole range (temporal coherence): the Copilot samples `--samples`
 candidates with `--seed` at the first frame, `--candidate` picks one, and every frame decodes
-that z against the conditioning's pose at that frame. Every frame is then made valid by the
-exact refine (exact Inter <= 1 cm³, contact kept; `--no-refine` skips it), which with `--touch`
-(the syntax of `gnochi generate --touch`) also brings each target within 1 cm, or reports why
-not. `--smooth K` then averages the reaction over a centred window of 2K + 1 frames (the
+that z against the conditioning's pose at that frame. `--interaction` names the label the
+decoder is conditioned on (a label of label-conditioned weights; "any", the default, keeps the
+label the picked candidate drew at the first frame, for the whole range, as its z); with the
+refine, a label's declared contacts are made too, unless `--touch` names other targets; an
+unknown label fails before any frame, listing the valid ones. Every frame is then made valid
+by the exact refine (exact Inter <= 1 cm³, contact kept; `--no-refine` skips it), which with
+`--touch` (the syntax of `gnochi generate --touch`) also brings each target within 1 cm, or
+reports why not. `--smooth K` then averages the reaction over a centred window of 2K + 1 frames (the
 summary's Inter, contact and touch are measured on the refined poses, before smoothing, which
 may loosen them). The reaction (the named armature, the scene's GNOCHI reaction, or a new
 GNOCHI body) is keyed on every frame; the conditioning is only read.
@@ -20,8 +25,8 @@ The input is never written: OUT must be another path (an older OUT is replaced o
 Progress goes to stderr (`gnochi_core.util.progress`: a line every few seconds with the frames
 done, the rate and the ETA, or a tqdm bar on a terminal where tqdm is installed); the summary
 (frames, mean Inter, contact rate) to stdout, or one JSON object with --json: {"frames",
-"keys", "inter_cm3_mean", "contact_rate", "refine_inter_cm3_max", "touch_met_rate", "out",
-...}.
+"keys", "inter_cm3_mean", "contact_rate", "refine_inter_cm3_max", "touch_met_rate",
+"interaction", "labels" (per frame), "out", ...}.
 Exit status: 0 done, 2 bad arguments, scene or file (one line naming it), 1 failure.
 
 Run as a script, it finds gnochi_core in the enabled extension, or else unpacks the bundled
@@ -82,7 +87,12 @@ def run(args, bridge=None) -> dict:
     """Key the reaction over args.frames in the open file and save it to args.out."""
     import bpy
 
-    from gnochi_core.cli.blender import blender_error, check_touch, parse_frames
+    from gnochi_core.cli.blender import (
+        blender_error,
+        check_interaction,
+        check_touch,
+        parse_frames,
+    )
     from gnochi_core.pose import Pose
     from gnochi_core.rig.smoothing import smooth_poses
     from gnochi_core.util.progress import Progress
@@ -111,14 +121,16 @@ def run(args, bridge=None) -> dict:
         reaction
     )  # an unmapped rig or a Rigify rig without controls fails before any work
     cp = bridge.copilot()
+    check_interaction(args, cp)
     fix, refine, touch = not args.no_fix, args.refine, getattr(args, "touch", None)
+    interaction = getattr(args, "interaction", "any")
     frames = list(range(first, last + 1))
     frame_was = scene.frame_current
     wm = bpy.context.window_manager
     wm.progress_begin(0, 2 * len(frames))
     # 1. Decode one z against the conditioning's pose on every frame
-    poses, inter, contact, refined, touched, unmet = [], [], [], [], [], []
-    z = scale = None
+    poses, inter, contact, refined, touched, unmet, labels = [], [], [], [], [], [], []
+    z = scale = label = None
     decoded = Progress(len(frames), "GNOCHI batch: decoded", unit="frames")
     try:
         for i, f in enumerate(frames):
@@ -126,32 +138,43 @@ def run(args, bridge=None) -> dict:
             pose_c, r_c = bridge.read_pose(cond, bpy.context.evaluated_depsgraph_get())
             if z is None:
                 cands = cp.generate(
-                    pose_c, n=args.samples, seed=args.seed, fix=fix, refine=refine, touch=touch
+                    pose_c,
+                    n=args.samples,
+                    seed=args.seed,
+                    fix=fix,
+                    refine=refine,
+                    touch=touch,
+                    interaction=interaction,
                 )
                 r = cands[args.candidate]
-                z, scale = r.z, r_c.scale
+                z, scale, label = r.z, r_c.scale, r.interaction
+                pose, info, diag = r.pose, r.info, r.diagnostics()
             else:
-                r = cp.decode(pose_c, z, fix=fix, refine=refine, touch=touch)
-            poses.append(r.pose)
-            inter.append(float(r.inter_cm3))
-            contact.append(bool(r.contact))
+                pose, info, diag = _decode_frame(
+                    cp, pose_c, z, label, fix, refine, touch, interaction != "any"
+                )
+            poses.append(pose)
+            labels.append(label)
+            inter.append(float(diag["inter_cm3"]))
+            contact.append(bool(diag["contact"]))
             if refine:
-                refined.append(float(r.info["refine_inter_cm3"]))
+                refined.append(float(info["refine_inter_cm3"]))
             if touch is not None:
-                met, why = _touch_outcome(r.info)
+                met, why = _touch_outcome(info)
                 touched.append(met)
                 if not met:
                     unmet.append({"frame": f, "reason": why})
             wm.progress_update(i + 1)
             decoded.update()
             log.debug(
-                "frame %d (%d/%d): Inter %.1f cm3, min distance %.1f cm%s",
+                "frame %d (%d/%d): %s, Inter %.1f cm3, min distance %.1f cm%s",
                 f,
                 i + 1,
                 len(frames),
-                r.inter_cm3,
-                100 * r.min_distance_m,
-                ", contact" if r.contact else "",
+                label,
+                diag["inter_cm3"],
+                100 * diag["min_distance_m"],
+                ", contact" if diag["contact"] else "",
             )
         # 2. Optional temporal smoothing of the reaction
         if args.smooth > 0:
@@ -206,8 +229,23 @@ def run(args, bridge=None) -> dict:
         "touch": touch,
         "touch_met_rate": float(np.mean(touched)) if touched else None,
         "touch_unmet": unmet,
+        "interaction": interaction,
+        "labels": labels,
         "seconds": time.perf_counter() - t0,
     }
+
+
+def _decode_frame(cp, pose_c, z, label, fix, refine, touch, label_contacts):
+    """(pose, refine info, {inter_cm3, min_distance_m, contact}) of z decoded with `label`
+    against one frame's pose. label_contacts: whether the refine makes the label's contacts
+    (a label was asked for); a label drawn for "any" only conditions the decoder, and the
+    refine stays the plain one, as on the first frame."""
+    if refine and touch is None and not label_contacts and label != "any":
+        r = cp.decode(pose_c, z, fix=fix, interaction=label)
+        pose, info = cp.refine(pose_c, r.pose)
+        return pose, info, cp.measure(pose_c, pose)
+    r = cp.decode(pose_c, z, fix=fix, refine=refine, touch=touch, interaction=label)
+    return r.pose, r.info, r.diagnostics()
 
 
 def _touch_outcome(info: dict) -> tuple[bool, str]:
@@ -248,6 +286,8 @@ def summary_text(r: dict) -> str:
     touch = ""
     if r.get("touch"):
         touch = f", touch {r['touch']} met on {100 * r['touch_met_rate']:.0f}% of frames"
+    if r.get("interaction", "any") != "any":
+        touch += f", interaction {r['interaction']}"
     return (
         f"GNOCHI batch: {r['frames']} frames ({r['first_frame']}-{r['last_frame']}), "
         f"{r['keys']} keyed, mean Inter {r['inter_cm3_mean']:.1f} cm3, contact rate "

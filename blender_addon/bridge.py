@@ -58,7 +58,9 @@ _cache: dict = {"copilot": None, "body": None, "retargeters": {}, "maps": {}}
 
 # ------------------------------------------------------------------------ core objects
 def copilot():
-    """The session's Copilot (open body + shipped weights), loaded on first use.
+    """The session's Copilot, loaded on first use: the open body and the weights folder of
+    $GNOCHI_WEIGHTS (else the shipped one), variant e (label-conditioned: the Interaction
+    menu's labels) when the folder holds cvae_e.npz, else d (`models.loader.default_variant`).
 
     Raises FileNotFoundError / ValueError naming the fix (missing or stale weights)."""
     if _cache["copilot"] is None:
@@ -68,7 +70,7 @@ def copilot():
             raise FileNotFoundError(
                 f"the bundled gnochi_core is incomplete ({e}); reinstall the GNOCHI extension"
             ) from e
-        _cache["copilot"] = Copilot.default()
+        _cache["copilot"] = Copilot.from_files()  # variant None: e or d, from the folder
     return _cache["copilot"]
 
 

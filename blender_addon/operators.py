@@ -65,8 +65,9 @@ class _GnochiOperator:
 
 
 class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
-    """Propose reaction poses for the conditioning armature and pose the reaction with the first
-    (with a Touch target: the first that meets it)"""
+    """Propose reaction poses for the conditioning armature, for the chosen interaction, and pose
+    the reaction with the first (with a Touch target or a label's contacts: the first that
+    meets the most of them)"""
 
     bl_idname = "gnochi.generate_reaction"
     bl_label = "Generate reaction"
@@ -98,6 +99,7 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
             # 2. Generate (a Touch target refines, exact refine on or not)
             c_region = None if state.touch_region == touch.NONE else state.touch_region
             refine = bool(state.exact_refine or c_region)
+            interaction = state.interaction or touch.ANY  # "" while the menu has no items
             reactions = touch.generate(
                 bridge.copilot(),
                 pose_c,
@@ -107,6 +109,7 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
                 refine=refine,
                 c_region=c_region,
                 r_region=state.touch_with,
+                interaction=interaction,
             )
             wm.progress_update(2)
             # 3. The reaction armature, created when missing
@@ -117,12 +120,14 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
                 settings.reaction = reaction
             settings.conditioning = cond
             wm.progress_update(3)
-            # 4. Candidates, and the first (meeting the touch) on the reaction (measured later)
+            # 4. Candidates, and on the reaction the first meeting every target (else the most
+            # targets); measured later
             session.store_candidates(
                 state, pose_c, reactions, cond.name, reaction.name, r_c.scale, refine
             )
             met = [i for i, c in enumerate(state.candidates) if c.touch_met]
-            first = met[0] if met else 0
+            counts = [c.touch_met_count for c in state.candidates]
+            first = met[0] if met else counts.index(max(counts))
             session.select_candidate(state, first)
             session.show_candidate(context, state, first)
             wm.progress_update(4)
@@ -135,6 +140,8 @@ class GNOCHI_OT_generate_reaction(_GnochiOperator, Operator):
         state.status = f"{len(reactions)} candidates in {dt:.2f} s"
         if c_region:
             state.status += _touch_status(state, met, first)
+        elif refine and interaction != touch.ANY:
+            state.status += _label_status(state, interaction, met, first)
         warning = controls.write_warning(reaction)
         if warning:
             state.status += f". {warning}"
@@ -149,6 +156,16 @@ def _touch_status(state, met: list[int], first: int) -> str:
     if met:
         return f"; touch met by {len(met)}/{n}, showing candidate {state.candidates[first].index}"
     return f"; touch not met: {state.candidates[0].touch_reason or 'not met'}"
+
+
+def _label_status(state, label: str, met: list[int], first: int) -> str:
+    """'; hug contacts: all met by 1/4, showing candidate 2' or '; hug contacts: 3/5 met by
+    candidate 0 (the most)'."""
+    c = state.candidates[first]
+    what = f"; {touch.nice_name(label).lower()} contacts"
+    if met:
+        return f"{what}: all met by {len(met)}/{len(state.candidates)}, showing candidate {c.index}"
+    return f"{what}: {c.touch_met_count}/{c.touch_count} met by candidate {c.index} (the most)"
 
 
 class GNOCHI_OT_keyframe_reaction(_GnochiOperator, Operator):

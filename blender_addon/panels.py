@@ -1,4 +1,5 @@
-"""3D Viewport > Sidebar (N) > GNOCHI: rigs, generation, candidates, latent slider, readout."""
+"""3D Viewport > Sidebar (N) > GNOCHI: rigs, generation (interaction, touch), candidates, latent
+slider, readout."""
 
 from __future__ import annotations
 
@@ -87,6 +88,7 @@ class GNOCHI_PT_main(_Sidebar, Panel):
             row.prop(session, "touch_with", text="")
             if not session.exact_refine:
                 col.label(text="Touch turns the exact refine on", icon="INFO")
+        layout.prop(session, "interaction")
         row = layout.row(align=True)
         row.scale_y = 1.4
         row.operator("gnochi.generate_reaction", icon="PLAY")
@@ -108,11 +110,13 @@ class GNOCHI_UL_candidates(UIList):
             row.label(text=f"#{item.index}", icon="LINKED" if item.contact else "UNLINKED")
             row.label(text=f"{item.inter_cm3:.1f} cm³")
             row.label(text=f"{100 * item.min_distance_m:.1f} cm")
+        if item.interaction and item.interaction != touch.ANY:
+            row.label(text=touch.nice_name(item.interaction))
         if item.touch_target:  # the touch outcome is known at once (the refine's report)
-            row.label(
-                text="touch" if item.touch_met else "no touch",
-                icon="CHECKMARK" if item.touch_met else "X",
-            )
+            text = "touch" if item.touch_met else "no touch"
+            if item.touch_count > 1:
+                text = f"{item.touch_met_count}/{item.touch_count} touch"
+            row.label(text=text, icon="CHECKMARK" if item.touch_met else "X")
 
 
 class GNOCHI_PT_candidates(_Sidebar, Panel):

@@ -4,7 +4,8 @@ the transient session (WindowManager.gnochi: candidates, latent slider, readout)
 The roles live on the Scene, so they are saved with the file, undone with it, and read by the
 headless batch. Candidates hold their latent z and pose as hex strings of float64 bytes
 (Blender's float vectors stop at 32 items); `session` packs and unpacks them. The Touch menus
-list the regions of `gnochi_core/body/regions.toml` (`touch`).
+list the regions of `gnochi_core/body/regions.toml` (`touch`); the Interaction menu, the
+loaded Copilot's interactions (`touch.interaction_items`, built when the menu is drawn).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from bpy.types import PropertyGroup
 
 from gnochi_core.rig.bone_maps import PRESET_DESCRIPTIONS, PRESETS
 
-from . import session, touch
+from . import bridge, session, touch
 
 
 def _is_armature(_self, obj) -> bool:
@@ -39,6 +40,21 @@ def _preset_items():
 _PRESET_ITEMS = _preset_items()  # EnumProperty keeps references to these strings
 _TOUCH_C_ITEMS = touch.c_region_items()
 _TOUCH_R_ITEMS = touch.r_region_items()
+# The Interaction menu's items, per vocabulary: Blender needs Python to keep dynamic items'
+# strings alive while it uses them.
+_INTERACTION_ITEMS: dict = {}
+
+
+def _interaction_items(_self, _context):
+    """The Copilot's interactions ("any" alone until weights load, or when they cannot)."""
+    try:
+        cp = bridge.copilot()
+    except (ValueError, FileNotFoundError):
+        cp = None
+    key = ("any",) if cp is None else tuple(cp.interactions())
+    if key not in _INTERACTION_ITEMS:
+        _INTERACTION_ITEMS[key] = touch.interaction_items(cp)
+    return _INTERACTION_ITEMS[key]
 
 
 class GNOCHI_PG_rig(PropertyGroup):
@@ -86,9 +102,14 @@ class GNOCHI_PG_candidate(PropertyGroup):
     min_distance_m: FloatProperty(name="Min distance", unit="LENGTH", precision=3)
     contact: BoolProperty(name="Contact")
     prior_energy: FloatProperty(name="Prior energy", precision=2)
-    # The touch target's outcome (touch_target empty: none was asked).
+    interaction: StringProperty(
+        name="Interaction", default="any", description="The label the candidate was decoded with"
+    )
+    # The touch outcome: a Touch target's or the label's contacts (touch_target empty: none).
     touch_target: StringProperty(name="Touch target", default="")
     touch_met: BoolProperty(name="Touch met")
+    touch_met_count: IntProperty(name="Targets met")
+    touch_count: IntProperty(name="Targets")
     touch_distance_m: FloatProperty(name="Touch distance", unit="LENGTH", precision=3)
     touch_reason: StringProperty(name="Why not met", default="")
 
@@ -123,6 +144,13 @@ class GNOCHI_PG_session(PropertyGroup):
         default=True,
         description="Refine each reaction with the exact SDF resolver, C held fixed: exact "
         "Inter <= 1 cm³, and contact kept where it was (a fraction of a second a candidate)",
+    )
+    interaction: EnumProperty(
+        name="Interaction",
+        items=_interaction_items,
+        description="The interaction the reactions are decoded for (labels of label-"
+        "conditioned weights); Any lets the copilot choose per candidate. With the exact "
+        "refine, a label's contacts are made too (a Touch target replaces them)",
     )
     touch_region: EnumProperty(
         name="Touch",

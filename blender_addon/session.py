@@ -8,8 +8,10 @@ bpy.app.timers debounce, so dragging the slider stays live), by Measure candidat
 `measure_shown` (headless scripts call it: timers only run with Blender's event loop).
 
 Candidates keep their latent z and pose in the WindowManager as hex strings of float64 bytes
-(Blender's float vectors stop at 32 items). The Copilot's Reaction objects, which carry the
-cached measurements, stay in this module for the current generation.
+(Blender's float vectors stop at 32 items), and the interaction label they were decoded with
+(each decode passes it, so that decoding a candidate's z reproduces it). The Copilot's
+Reaction objects, which carry the cached measurements, stay in this module for the current
+generation.
 """
 
 from __future__ import annotations
@@ -69,9 +71,11 @@ def store_candidates(
         c.pose_hex = pack_pose(r.pose)
         c.prior_energy = float(r.prior_energy)
         c.refined = bool(refined)
+        c.interaction = str(r.interaction)
         out = touch.outcome(r.info)
         if out is not None:
             c.touch_target, c.touch_met = out["target"], out["met"]
+            c.touch_met_count, c.touch_count = out["met_count"], out["count"]
             c.touch_distance_m, c.touch_reason = out["distance_m"], out["reason"]
     session.pose_c_hex = pack_pose(pose_c)
     session.conditioning_name = cond_name
@@ -109,6 +113,7 @@ def _reaction(session, i: int):
         unpack(c.z_hex, (-1,)),
         fix=session.fix_collisions,
         refine=False,
+        interaction=c.interaction,
     )
 
 
@@ -161,7 +166,15 @@ def candidate_touch_text(c) -> str:
     if not c.touch_target:
         return ""
     what = touch.describe(c.touch_target)
+    if c.touch_count > 1:
+        what = f"{what} ({c.touch_met_count}/{c.touch_count} met)"
     return f"{what}: {touch.outcome_text(c.touch_met, c.touch_distance_m, c.touch_reason)}"
+
+
+def blend_label(a, b, t: float) -> str:
+    """The label the slider decodes with between candidates a (t = 0) and b (t = 1): the
+    nearer candidate's (a's at t = 0.5)."""
+    return a.interaction if t <= 0.5 else b.interaction
 
 
 def _ready(session, context) -> bool:
@@ -184,7 +197,8 @@ def on_candidate_changed(session, context) -> None:
 
 def on_blend_changed(session, context) -> None:
     """The latent slider: t = 0 / 1 show candidates A / B exactly (their stored poses, refined
-    or not); in between, the Copilot decodes the slerp of their z (no exact refine: live)."""
+    or not); in between, the Copilot decodes the slerp of their z with the nearer candidate's
+    label (`blend_label`; no exact refine: live)."""
     if not _ready(session, context):
         return
     n = len(session.candidates)
@@ -197,15 +211,17 @@ def on_blend_changed(session, context) -> None:
         a, b = session.candidates[ia], session.candidates[ib]
         cp = bridge.copilot()
         z = cp.interpolate(unpack(a.z_hex, (-1,)), unpack(b.z_hex, (-1,)), t)
-        fix = bool(session.fix_collisions)
-        aa, transl = cp.decode_poses(unpack_pose(session.pose_c_hex), z, fix=fix)  # fast path
+        fix, label = bool(session.fix_collisions), blend_label(a, b, t)
+        aa, transl = cp.decode_poses(  # the fast path
+            unpack_pose(session.pose_c_hex), z, fix=fix, labels=label
+        )
         bridge.write_pose(
             context.scene.gnochi.reaction, Pose(aa[0], transl[0]), ground_scale=session.ground_scale
         )
     except (ValueError, FileNotFoundError) as e:
         session.status = str(e)
         return
-    _state["shown"] = ("live", (z, fix))
+    _state["shown"] = ("live", (z, fix, label))
     _set_readout(session, f"{a.index} -> {b.index}, t = {t:.3f}", None)
     session.shown_touch = "not refined between candidates" if a.touch_target else ""
     _schedule()
@@ -225,8 +241,8 @@ def measure_shown(context) -> bool:
             return False
         _set_readout(session, session.shown, _candidate_readout(session, what))
     else:
-        z, fix = what
-        r = bridge.copilot().decode(unpack_pose(session.pose_c_hex), z, fix=fix)
+        z, fix, label = what
+        r = bridge.copilot().decode(unpack_pose(session.pose_c_hex), z, fix=fix, interaction=label)
         _set_readout(session, session.shown, r.diagnostics())
     return True
 

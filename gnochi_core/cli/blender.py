@@ -16,7 +16,7 @@ import os
 import sys
 from pathlib import Path
 
-from gnochi_core.cli.argtypes import OneLineParser, whole
+from gnochi_core.cli.argtypes import OneLineParser, add_refine_flags, whole
 
 log = logging.getLogger(__name__)
 
@@ -136,20 +136,7 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
         help="average the reaction over 2K+1 frames (0: off)",
     )
     p.add_argument("--no-fix", action="store_true", help="skip CapFix (the collision fix)")
-    refine = p.add_mutually_exclusive_group()
-    refine.add_argument(
-        "--refine",
-        dest="refine",
-        action="store_true",
-        default=True,
-        help="exact SDF refine on every frame: exact Inter <= 1 cm3, contact kept (the default)",
-    )
-    refine.add_argument(
-        "--no-refine",
-        dest="refine",
-        action="store_false",
-        help="skip the exact refine (faster; the decoded poses may intersect C)",
-    )
+    add_refine_flags(p, "every frame")
     p.add_argument(
         "--touch",
         metavar="T",
@@ -157,6 +144,14 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
         "e.g. left_shoulder_top:right_palm) or an interaction label, as `gnochi generate "
         "--touch`: the refine also pulls each target within 1 cm on every frame, or says why "
         "not (needs the refine)",
+    )
+    p.add_argument(
+        "--interaction",
+        default="any",
+        metavar="NAME",
+        help="the interaction label to decode (any, or a label of label-conditioned weights, "
+        "e.g. hug); with the refine, R is also brought into the label's contacts unless "
+        "--touch names others (default: any, the copilot chooses)",
     )
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
 
@@ -176,6 +171,23 @@ def check_touch(args) -> None:
         raise ValueError(
             "--touch needs the exact refine, which makes the contact; drop --no-refine"
         )
+
+
+def check_interaction(args, copilot=None) -> None:
+    """An --interaction the weights do not know fails with one line listing the valid ones
+    (against `copilot`, or the weights the batch will load, `Copilot.from_files()`'s: checked
+    before Blender loads)."""
+    name = getattr(args, "interaction", "any")
+    if name == "any":
+        return
+    if copilot is None:
+        from gnochi_core.copilot.copilot import Copilot
+
+        copilot = Copilot.from_files()
+    try:
+        copilot.check_interaction(name)
+    except ValueError as e:
+        raise ValueError(f"--interaction: {e}") from None
 
 
 def batch_parser(prog: str = "gnochi blender batch") -> argparse.ArgumentParser:
@@ -297,6 +309,7 @@ def _run_batch(args) -> dict:
     blend = check_blend(args.blend)
     parse_frames(args.frames)  # fail before loading Blender
     check_touch(args)
+    check_interaction(args)
     try:
         import bpy
     except ImportError as e:
@@ -340,6 +353,8 @@ def format_text(r: dict) -> str:
     touch = ""
     if r.get("touch"):
         touch = f"; touch {r['touch']} met on {100 * r['touch_met_rate']:.0f}% of frames"
+    if r.get("interaction", "any") != "any":
+        touch += f"; interaction {r['interaction']}"
     return (
         f"{r['frames']} frames ({r['first_frame']}-{r['last_frame']}), {r['keys']} keyed; "
         f"mean Inter {r['inter_cm3_mean']:.1f} cm3; contact rate "
