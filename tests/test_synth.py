@@ -25,7 +25,7 @@ from gnochi_core.body.skeleton import JOINT_INDEX, mirror_index  # noqa: E402
 from gnochi_core.collision.metrics.distance import min_surface_distance  # noqa: E402
 from gnochi_core.collision.metrics.volume import intersection_volume  # noqa: E402
 from gnochi_core.synth import synthesizer as synth  # noqa: E402
-from gnochi_core.synth.hints import hint_pose, mirror_hint  # noqa: E402
+from gnochi_core.synth.hints import hint_pose, mirror_hint, perturb_hint  # noqa: E402
 from gnochi_core.synth.spec import load_archetypes, parse_archetype  # noqa: E402
 
 REQUIRED = (
@@ -41,6 +41,16 @@ REQUIRED = (
     "push_chest",
     "shoulder_rub",
     "pull_up",
+    "arm_around_waist",
+    "head_on_shoulder",
+    "guiding_hand",
+    "cup_face",
+    "hug_from_behind",
+    "shoulder_tap",
+    "arm_in_arm",
+    "seated_arm_around",
+    "slow_dance",
+    "hand_on_arm",
 )
 N_PER = 2
 
@@ -56,9 +66,9 @@ def results(open_body_data):
 
 
 # ----------------------------------------------------------------------------- the table
-def test_at_least_twelve_archetypes_declared_as_data():
+def test_at_least_twenty_archetypes_declared_as_data():
     table = load_archetypes()
-    assert len(table) >= 12
+    assert len(table) >= 20
     assert set(REQUIRED) <= set(table)
     regions = load_region_table()
     for a in table.values():
@@ -93,6 +103,95 @@ def test_bad_archetypes_name_the_problem():
         parse_archetype("x", {**good, "b": {"support": "flying"}}, regions)
     with pytest.raises(ValueError, match="unknown archetype"):
         synth.get_archetype("tango_dip")
+    with pytest.raises(ValueError, match="unknown keys"):
+        parse_archetype("x", {**good, "random": {"wobble_deg": 3}}, regions)
+    with pytest.raises(ValueError, match="stance_deg"):
+        parse_archetype("x", {**good, "random": {"stance_deg": -2}}, regions)
+
+
+# ----------------------------------------------------------------------------- randomization
+_ARM = {"upper": [0.15, -1.0, 0.05], "fore": [0.12, -1.0, 0.25]}
+_HINT = {"left_arm": dict(_ARM), "right_arm": dict(_ARM), "joints": {"neck": [0.1, 0.0, 0.0]}}
+
+
+def test_random_keys_default_to_the_old_behaviour():
+    regions = set(load_region_table())
+    good = {
+        "placement": {"forward": [0.5, 0.6], "lateral": [0, 0], "yaw_deg": [180, 180]},
+        "contacts": [{"a": "right_palm", "b": "left_shoulder_top"}],
+        "a": {},
+        "b": {},
+    }
+    rnd = parse_archetype("x", {**good, "random": {"arm_deg": 7, "spine_deg": 2}}, regions).random
+    assert (rnd.head, rnd.free_arm, rnd.stance_deg, rnd.facing_deg) == (2.0, 7.0, 0.0, 0.0)
+    # the defaults draw exactly what the spine-and-arm jitter alone drew
+    kw = dict(arm_deg=7, leg_deg=3, spine_deg=2)
+    plain = perturb_hint(_HINT, np.random.default_rng(4), **kw)
+    same = perturb_hint(
+        _HINT, np.random.default_rng(4), **kw, head_deg=2, free_arms=("left",), free_arm_deg=7
+    )
+    assert plain == same
+
+
+def test_head_and_free_arm_jitter_are_separate(body):
+    rng = np.random.default_rng(0)
+    out = perturb_hint(
+        _HINT, rng, arm_deg=10, spine_deg=5, head_deg=0, free_arms=("left",), free_arm_deg=0
+    )
+    assert out["joints"]["neck"] == [0.1, 0.0, 0.0] and "head" not in out["joints"]
+    assert out["left_arm"] == _ARM  # free arm with free_arm_deg = 0: untouched
+    assert out["right_arm"] != _ARM  # the other arm keeps arm_deg
+    assert out["spine"] != [0.0, 0.0, 0.0]
+    wide = perturb_hint(
+        _HINT, np.random.default_rng(1), head_deg=30, free_arms=("left",), free_arm_deg=40
+    )
+    assert np.abs(np.asarray(wide["joints"]["head"])).max() > 0.05
+    assert wide["right_arm"] == _ARM and wide["left_arm"] != _ARM
+
+
+def test_stance_jitter_moves_the_feet_symmetrically(body):
+    rest = body.rest_joints()
+    widths = []
+    for seed in range(6):
+        h = perturb_hint({}, np.random.default_rng(seed), stance_deg=6, rest_joints=rest)
+        j = body.forward(hint_pose(h, rest)).joints
+        la, ra = j[JOINT_INDEX["left_ankle"]], j[JOINT_INDEX["right_ankle"]]
+        assert abs(la[0] + ra[0]) < 1e-6 and abs(la[1] - ra[1]) < 1e-6  # mirror images
+        widths.append(la[0] - ra[0])
+    rest_width = rest[JOINT_INDEX["left_ankle"], 0] - rest[JOINT_INDEX["right_ankle"], 0]
+    d = np.asarray(widths) - rest_width
+    assert (
+        d.min() < -0.02
+        and d.max() > 0.02
+        and np.abs(d).max() < 2 * 0.8 * np.sin(np.radians(6)) + 1e-3
+    )
+    with pytest.raises(ValueError, match="rest_joints"):
+        perturb_hint({}, np.random.default_rng(0), stance_deg=3)
+
+
+def test_facing_jitter_turns_both_people(open_body_data):
+    from gnochi_core.body.rotations import axis_angle_to_matrix
+    from gnochi_core.synth.body_prep import prepare_body
+
+    regions = set(load_region_table())
+    raw = {
+        "placement": {"forward": [0.5, 0.5], "lateral": [0, 0], "yaw_deg": [180, 180]},
+        "contacts": [{"a": "right_palm", "b": "left_shoulder_top"}],
+        "random": {"arm_deg": 0, "leg_deg": 0, "spine_deg": 0, "facing_deg": 20},
+        "a": {},
+        "b": {},
+    }
+    arch = parse_archetype("facing", raw, regions)
+    prep = prepare_body(open_body_data)
+    yaws = []
+    for i in range(8):
+        aa0, _, _ = synth._sample(prep, arch, synth._sample_rng(0, arch, i))
+        f = axis_angle_to_matrix(aa0[:, 0]) @ np.array([0.0, 0.0, 1.0])
+        yaws.append(np.degrees(np.arctan2(f[:, 0], f[:, 2])))
+    ya = np.array([y[0] for y in yaws])
+    yb = np.array([(y[1] % 360) - 180 for y in yaws])  # b's turn away from face to face
+    for y in (ya, yb):
+        assert np.abs(y).max() <= 20 + 1e-6 and np.abs(y).max() > 5
 
 
 # ----------------------------------------------------------------------------- regions

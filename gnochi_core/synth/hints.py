@@ -218,13 +218,27 @@ def perturb_hint(
     arm_deg: float = 0.0,
     leg_deg: float = 0.0,
     spine_deg: float = 0.0,
+    *,
+    head_deg: float | None = None,
+    free_arms: tuple = (),
+    free_arm_deg: float | None = None,
+    stance_deg: float = 0.0,
+    rest_joints: np.ndarray | None = None,
 ) -> dict:
     """A copy of `hint` with every segment direction turned by random small rotations
-    (arm_deg for arms, leg_deg for legs) and the root, spine and head joints jittered."""
+    (arm_deg for arms, leg_deg for legs) and the root, spine and head joints jittered.
+
+    head_deg: the neck and head jitter (default spine_deg). free_arms: sides ("left",
+    "right") whose arm makes no contact; their directions turn by free_arm_deg (default
+    arm_deg). stance_deg: both legs turn out (or in) about the forward axis by one angle drawn
+    uniformly in [-stance_deg, stance_deg], which widens or narrows the stance; a leg the hint
+    leaves out starts from its rest direction (rest_joints (24, 3) needed then). Draws for a
+    key at 0 (or at its default) are skipped, so adding keys keeps earlier streams."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in hint.items()}
     for side in ("left", "right"):
+        a_deg = arm_deg if free_arm_deg is None or side not in free_arms else free_arm_deg
         for key, deg, fields in (
-            (f"{side}_arm", arm_deg, ("upper", "fore", "hand", "palm")),
+            (f"{side}_arm", a_deg, ("upper", "fore", "hand", "palm")),
             (f"{side}_leg", leg_deg, ("thigh", "shin")),
         ):
             if key in out:
@@ -232,16 +246,41 @@ def perturb_hint(
                     if f in out[key]:
                         out[key][f] = _jitter_dir(rng, out[key][f], deg)
     sd = np.radians(spine_deg)
+    hd = sd if head_deg is None else np.radians(head_deg)
     if sd > 0:
         out["spine"] = (
             np.asarray(out.get("spine", (0, 0, 0)), float) + rng.normal(0, sd, 3)
         ).tolist()
+    if hd > 0:
         joints = dict(out.get("joints", {}))
         for n in ("neck", "head"):
             joints[n] = (
-                np.asarray(joints.get(n, (0, 0, 0)), float) + rng.normal(0, sd, 3)
+                np.asarray(joints.get(n, (0, 0, 0)), float) + rng.normal(0, hd, 3)
             ).tolist()
         out["joints"] = joints
+    if stance_deg > 0:
+        theta = np.radians(rng.uniform(-stance_deg, stance_deg))
+        for side, sign in (("left", 1.0), ("right", -1.0)):
+            leg = out.get(f"{side}_leg", {})
+            out[f"{side}_leg"] = _spread_leg(leg, side, sign * theta, rest_joints)
+    return out
+
+
+def _spread_leg(leg: dict, side: str, angle: float, rest_joints) -> dict:
+    """`leg` with thigh and shin turned about the forward axis by `angle` (> 0: toward +X)."""
+    out = dict(leg)
+    R = _rot_about(_FORWARD, angle)
+    for f, (j0, j1) in (("thigh", ("hip", "knee")), ("shin", ("knee", "ankle"))):
+        d = out.get(f)
+        if d is None:
+            if f == "shin" and "thigh" in leg:
+                d = leg["thigh"]  # hint_pose's default: a straight knee
+            elif rest_joints is None:
+                raise ValueError(f"{side}_leg has no {f}: stance jitter needs rest_joints")
+            else:
+                r = np.asarray(rest_joints, dtype=np.float64)
+                d = r[JOINT_INDEX[f"{side}_{j1}"]] - r[JOINT_INDEX[f"{side}_{j0}"]]
+        out[f] = (R @ _unit(d)).tolist()
     return out
 
 

@@ -31,7 +31,17 @@ ARCHETYPES_FORMAT = "gnochi-archetypes/1"
 SUPPORTS = ("feet", "seated")
 _TOP_KEYS = {"doc", "placement", "random", "contacts", "a", "b"}
 _PERSON_KEYS = {"support", "balance"} | HINT_KEYS
-_RANDOM_KEYS = {"arm_deg", "leg_deg", "spine_deg", "mirror", "swap"}
+_RANDOM_KEYS = {
+    "arm_deg",
+    "leg_deg",
+    "spine_deg",
+    "head_deg",
+    "free_arm_deg",
+    "stance_deg",
+    "facing_deg",
+    "mirror",
+    "swap",
+}
 
 
 @dataclass(frozen=True)
@@ -66,11 +76,28 @@ class PersonSpec:
 
 @dataclass(frozen=True)
 class Randomization:
+    """How much an attempt's initial pose departs from the hints (see archetypes.toml).
+
+    head_deg None: the neck and head get spine_deg; free_arm_deg None: arms that make no
+    declared contact get arm_deg like the others."""
+
     arm_deg: float = 8.0
     leg_deg: float = 3.0
     spine_deg: float = 3.0
+    head_deg: float | None = None
+    free_arm_deg: float | None = None
+    stance_deg: float = 0.0
+    facing_deg: float = 0.0
     mirror: float = 0.5
     swap: float = 0.5
+
+    @property
+    def head(self) -> float:
+        return self.spine_deg if self.head_deg is None else self.head_deg
+
+    @property
+    def free_arm(self) -> float:
+        return self.arm_deg if self.free_arm_deg is None else self.free_arm_deg
 
 
 @dataclass(frozen=True)
@@ -146,6 +173,9 @@ def parse_archetype(name: str, raw: dict, regions: set[str], where: str = "") ->
     extra = sorted(set(rnd) - _RANDOM_KEYS)
     if extra:
         raise ValueError(f"{w}.random: unknown keys {extra}")
+    for k, v in rnd.items():
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0:
+            raise ValueError(f"{w}.random.{k} must be a number >= 0, got {v!r}")
     return Archetype(
         name=name,
         doc=str(raw.get("doc", "")),

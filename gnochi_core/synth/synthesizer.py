@@ -136,9 +136,23 @@ def _sample(prep: BodyPrep, arch: Archetype, rng: np.random.Generator):
     aa0 = np.zeros((2, NUM_JOINTS, 3))
     t0 = np.zeros((2, 3))
     rnd, pl = arch.random, arch.placement
-    for p, spec in enumerate((arch.a, arch.b)):
-        hint = perturb_hint(spec.hint, rng, rnd.arm_deg, rnd.leg_deg, rnd.spine_deg)
-        aa0[p] = _initial_pose(prep, hint, 0.0 if p == 0 else rng.uniform(*pl.yaw_deg))
+    for p, (spec, regions) in enumerate(zip((arch.a, arch.b), arch.regions(), strict=True)):
+        hint = perturb_hint(
+            spec.hint,
+            rng,
+            rnd.arm_deg,
+            rnd.leg_deg,
+            rnd.spine_deg,
+            head_deg=rnd.head,
+            free_arms=tuple(sorted({"left", "right"} - set(_active_arms(prep, regions)))),
+            free_arm_deg=rnd.free_arm,
+            stance_deg=rnd.stance_deg if spec.standing else 0.0,
+            rest_joints=prep.rest_joints,
+        )
+        yaw = 0.0 if p == 0 else rng.uniform(*pl.yaw_deg)
+        if rnd.facing_deg > 0:
+            yaw += rng.uniform(-rnd.facing_deg, rnd.facing_deg)
+        aa0[p] = _initial_pose(prep, hint, yaw)
     t0[1, 0] = rng.uniform(*pl.lateral)
     t0[1, 2] = rng.uniform(*pl.forward)
     flips = rng.uniform(size=2) < [rnd.mirror, rnd.swap]
