@@ -137,6 +137,9 @@ def test_prior_energy_rises_little(cp, reached):
 
 # ------------------------------------------------------------------ unreachable targets
 def test_far_target_is_out_of_reach_and_nothing_moves(cp):
+    """C 3 m away, and the refine told not to slide R into contact: the target is out of
+    reach and the touch stage moves nothing."""
+    cp = Copilot(cp.body, cp.models, part_sdf=cp.part_sdf, make_contact=False)
     pose_c, pose_r = _decoded(cp, "hug_open", 0, 0)
     far = Pose(pose_c.axis_angle, pose_c.transl + np.array([3.0, 0.0, 0.0]))
     plain, _ = cp.refine(far, pose_r)

@@ -128,11 +128,18 @@ def test_refine_pull_in_ends_touching(cp):
     assert after["inter_cm3"] <= 1.0 and after["min_distance_m"] <= 0.01
 
 
-def test_refine_leaves_a_partner_out_of_reach_alone(cp):
-    """R that was not in contact is not dragged in: the resolver has nothing to do."""
+def test_refine_brings_a_partner_apart_into_contact(cp):
+    """By default (make_contact) a valid R apart from C slides towards it until it touches;
+    with make_contact off it is left where it was: the resolver has nothing to do."""
     c = resolve_pose("standing")
     far = Pose(c.axis_angle, c.transl + [1.0, 0.0, 0.0])
+    assert cp.make_contact
     r, info = cp.refine(c, far, max_steps=1)
+    assert info["refine_stage"] == "pull-in" and 0.3 < info["refine_backstop_m"] < 0.7
+    assert info["refine_inter_cm3"] <= 1.0 and cp.measure(c, r)["contact"]
+    np.testing.assert_allclose(r.axis_angle, far.axis_angle, atol=1e-12)  # a rigid slide
+    apart = Copilot(cp.body, cp.models, part_sdf=cp.part_sdf, make_contact=False)
+    r, info = apart.refine(c, far, max_steps=1)
     assert info["refine_stage"] == "resolver" and info["refine_backstop_m"] == 0.0
     assert info["refine_inter_cm3"] == 0.0
     np.testing.assert_allclose(r.transl, far.transl, atol=1e-12)

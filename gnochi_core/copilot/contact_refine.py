@@ -99,10 +99,11 @@ class TouchRefiner:
         )
 
     # ------------------------------------------------------------------ entry point
-    def run(self, aa0, t0, alternatives):
+    def run(self, aa0, t0, alternatives, keep_contact: bool | None = None):
         """R (aa0 (24, 3), t0 (3,), world) refined and brought into contact: (aa, t, info).
-        alternatives: [(name, [ContactTarget, ...]), ...] (`touch.touch_alternatives`)."""
-        aa_b, t_b, info = self.ref.run(aa0, t0)
+        alternatives: [(name, [ContactTarget, ...]), ...] (`touch.touch_alternatives`);
+        keep_contact: the plain refine's (`Refiner.run`)."""
+        aa_b, t_b, info = self.ref.run(aa0, t0, keep_contact)
         aa, t, tinfo = self.touch(aa_b, t_b, alternatives)
         info = dict(info)
         info.update(tinfo)

@@ -10,7 +10,8 @@
 Pipeline (paper 4.4, plus our exact refine): θ_C and z ~ N(0, I) go into the cVAE decoder,
 giving R relative to C's root; CapFix corrects capsule collisions; R is placed back into C's
 world frame; the optional exact refine runs the SDF penalty resolver on R alone (C held
-fixed), with rigid backstops that guarantee an exact Inter <= 1 cm³ (`refine.Refiner`);
+fixed), with rigid backstops that guarantee an exact Inter <= 1 cm³, and slides an R that
+does not touch C towards it until it does (`refine.Refiner`, `make_contact`);
 with contact targets (``touch=``: a label, "left_shoulder_top:right_palm", pairs) the refine
 then brings R into those contacts, still valid, or says per target why not
 (`contact_refine.TouchRefiner`).
@@ -96,12 +97,24 @@ def slerp(z_a: np.ndarray, z_b: np.ndarray, t: float) -> np.ndarray:
 class Copilot:
     """Reaction generation for one body model and one set of weights."""
 
-    def __init__(self, body: Body, models, *, part_sdf=None, any_mode: str = "classifier"):
+    def __init__(
+        self,
+        body: Body,
+        models,
+        *,
+        part_sdf=None,
+        any_mode: str = "classifier",
+        make_contact: bool = True,
+    ):
+        """make_contact: the refine brings every R into contact with C (a valid R that does not
+        touch slides towards C until it does, `Refiner`'s pull-in); False keeps contact only
+        where R touched C as decoded."""
         if any_mode not in ANY_MODES:
             raise ValueError(f"any_mode must be one of {ANY_MODES}, got {any_mode!r}")
         self.body = body
         self.models = models
         self.any_mode = any_mode
+        self.make_contact = bool(make_contact)
         self._part_sdf = part_sdf
         self._rest_pelvis = body.rest_joints()[0]
         self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
@@ -315,8 +328,8 @@ class Copilot:
         """Any pose of R (world) made valid against C held fixed: (refined R, info).
 
         The exact refine of `generate(refine=True)`: the exact Inter of the result is <= 1 cm³
-        (REFINE_INTER_CM3) always, and R stays in contact when it was (`refine.Refiner` has
-        the stages and the info keys). max_steps: the resolver's step limit per pass (None:
+        (REFINE_INTER_CM3) always, and R ends in contact with C (with `make_contact`, the
+        default; else when it was) (`refine.Refiner` has the stages and the info keys). max_steps: the resolver's step limit per pass (None:
         its default). touch, c_role: contact targets to bring R into, as in `generate`
         (`contact_refine.TouchRefiner`: info then holds `targets`, per target met or not and
         why, and the touch_* keys)."""
@@ -421,15 +434,16 @@ class Copilot:
         from gnochi_core.copilot.refine import Refiner
 
         ref = Refiner(self.body, self.part_sdf, self.skin_faces, pose_c, max_steps)
+        keep = True if self.make_contact else None
         if alternatives is None:
-            out = [ref.run(a, t) for a, t in zip(aa_r, tr)]
+            out = [ref.run(a, t, keep) for a, t in zip(aa_r, tr)]
         else:
             from gnochi_core.copilot.contact_refine import TouchRefiner
 
             energy = None if self.models.prior is None else self.prior_energy
             tref = TouchRefiner(ref, self.touch_model, self.regions, self.limits, energy=energy)
             out = [
-                ref.run(a, t) if alt is None else tref.run(a, t, alt)
+                ref.run(a, t, keep) if alt is None else tref.run(a, t, alt, keep)
                 for a, t, alt in zip(aa_r, tr, alternatives)
             ]
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out]), [o[2] for o in out]
