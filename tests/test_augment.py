@@ -250,3 +250,30 @@ def test_gap_lower_bound_is_sound(open_body_data):
         assert lb <= max(true, 0.0) + 1e-9, (gap, lb, true)
         if lb > 0.01:
             assert true > 0.01
+
+
+def test_limits_projection_keeps_a_captured_joint_outside_the_table():
+    """A base pose (a real capture) with an elbow beyond the table's box: its noisy copy is
+    clamped no further in than the capture, and without a base to the table's box."""
+    from gnochi_core.body.joint_limits import limit_components, load_joint_limits
+
+    lim = load_joint_limits()
+    elbow = 18  # left_elbow
+    base = np.zeros((24, 3))
+    c = np.zeros((1, 24, 3))
+    c[0, elbow] = lim.hi[elbow] + 0.4  # every component past the box
+    from gnochi_core.body.joint_limits import from_limit_components
+
+    base[elbow] = from_limit_components(c, lim.twist_axis)[0, elbow]
+    noisy = base.copy()
+    assert np.allclose(project_limits(noisy, base), base, atol=1e-9)  # the capture stays
+    inside = project_limits(noisy)
+    got = limit_components(inside, lim.twist_axis)[elbow]
+    assert np.all(got <= lim.hi[elbow] + 1e-9)  # no base: clamped into the table
+    further = base.copy()
+    cf = c.copy()
+    cf[0, elbow] += 0.3
+    further[elbow] = from_limit_components(cf, lim.twist_axis)[0, elbow]
+    out = limit_components(project_limits(further, base), lim.twist_axis)[elbow]
+    want = limit_components(base, lim.twist_axis)[elbow]
+    assert np.allclose(out, want, atol=1e-6)  # further out: back to the capture's edge

@@ -172,6 +172,15 @@ def from_limit_components(components, twist_axis) -> np.ndarray:
     return quat_to_axis_angle(q)
 
 
+def widened_limits(limits: JointLimits, aa0: np.ndarray) -> JointLimits:
+    """The limits widened, per component, to include the pose aa0 (24, 3): a joint already
+    outside its box may stay where it is, but goes no further out."""
+    c0 = limit_components(aa0, limits.twist_axis)
+    lo = np.where(limits.limited[:, None], np.minimum(limits.lo, c0), limits.lo)
+    hi = np.where(limits.limited[:, None], np.maximum(limits.hi, c0), limits.hi)
+    return JointLimits(lo, hi, np.array(limits.twist_axis), np.array(limits.limited))
+
+
 def project_to_limits(axis_angle, limits: JointLimits | None = None) -> np.ndarray:
     """Clamp every limited joint's components into its box; axis_angle (..., 24, 3) radians.
 

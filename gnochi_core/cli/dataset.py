@@ -218,7 +218,13 @@ def format_text(r: dict) -> str:
                 f"{d['groups']} groups"
             )
             for a, e in d["per_archetype"].items():
-                lines.append(f"    {a}: {e['pairs']} / {e['attempted']} kept")
+                real = ""
+                if e.get("real_base_pairs"):
+                    moved = e.get("a_moved_deg")
+                    real = f"; {e['real_base_pairs']} real-pose base pairs" + (
+                        f", A moved {moved:.1f} deg" if moved is not None else ""
+                    )
+                lines.append(f"    {a}: {e['pairs']} / {e['attempted']} kept{real}")
         return "\n".join(lines)
     lines = [
         f"{r['pairs']} pairs ({r['train_pairs']} train / {r['test_pairs']} test), "

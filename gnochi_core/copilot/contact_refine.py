@@ -38,10 +38,10 @@ from __future__ import annotations
 import numpy as np
 
 from gnochi_core.body.balance import balance
-from gnochi_core.body.joint_limits import limit_violation, project_to_limits
+from gnochi_core.body.joint_limits import limit_violation, project_to_limits, widened_limits
 from gnochi_core.collision.metrics.check import CONTACT_M
 from gnochi_core.collision.resolver.solver import joint_rotation_change
-from gnochi_core.copilot.reach import FROZEN_JOINTS, ReachSolver, widened_limits
+from gnochi_core.copilot.reach import FROZEN_JOINTS, ReachSolver
 from gnochi_core.copilot.refine import REFINE_INTER_CM3
 
 __all__ = [

@@ -27,7 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gnochi_core.body.joint_limits import JointLimits, limit_components, project_to_limits
+from gnochi_core.body.joint_limits import (
+    JointLimits,
+    limit_components,
+    project_to_limits,
+    widened_limits,
+)
 from gnochi_core.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from gnochi_core.body.skeleton import JOINT_INDEX, NUM_JOINTS, PARENTS
 from gnochi_core.collision.resolver.kinematics import (
@@ -46,7 +51,6 @@ __all__ = [
     "Goal",
     "ReachResult",
     "ReachSolver",
-    "widened_limits",
     "FROZEN_JOINTS",
 ]
 
@@ -504,15 +508,6 @@ def _limit_rows(rot: np.ndarray, G: np.ndarray, moved: list[int], lim: JointLimi
 def _components(R: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """Limit components (m, 3) of local rotations R (m, 3, 3) with twist axes (m,)."""
     return limit_components(matrix_to_axis_angle(R), axes)
-
-
-def widened_limits(limits: JointLimits, aa0: np.ndarray) -> JointLimits:
-    """The limits widened, per component, to include the start pose (a joint already outside
-    its box may stay where it is, but goes no further out)."""
-    c0 = limit_components(aa0, limits.twist_axis)
-    lo = np.where(limits.limited[:, None], np.minimum(limits.lo, c0), limits.lo)
-    hi = np.where(limits.limited[:, None], np.maximum(limits.hi, c0), limits.hi)
-    return JointLimits(lo, hi, np.array(limits.twist_axis), np.array(limits.limited))
 
 
 def _project(rot: np.ndarray, moved: list[int], lim: JointLimits) -> np.ndarray:

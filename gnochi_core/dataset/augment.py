@@ -335,15 +335,19 @@ class PenaltyResolve:
         return resolve_penalty(body, a, b, **dict(self.options))
 
 
-def project_limits(axis_angle: np.ndarray) -> np.ndarray:
-    """(24, 3) -> (24, 3) clamped to the shipped joint-limit table."""
-    from gnochi_core.body.joint_limits import project_to_limits
+def project_limits(axis_angle: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+    """(24, 3) -> (24, 3) clamped to the shipped joint-limit table, widened to contain the
+    base pair's pose `base` (24, 3) when given: noise never clamps a captured joint (a real
+    pose's elbow outside the table's box) back further than the capture itself."""
+    from gnochi_core.body.joint_limits import load_joint_limits, project_to_limits, widened_limits
 
-    return project_to_limits(axis_angle)
+    lim = load_joint_limits()
+    return project_to_limits(axis_angle, lim if base is None else widened_limits(lim, base))
 
 
-def project_prior(axis_angle: np.ndarray) -> np.ndarray:
-    """(24, 3) -> (24, 3) through the pose prior's encode/decode (paper: VPoser)."""
+def project_prior(axis_angle: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+    """(24, 3) -> (24, 3) through the pose prior's encode/decode (paper: VPoser); `base` is
+    not used."""
     from gnochi_core.models.prior import project_pose
 
     return project_pose(axis_angle)
@@ -433,8 +437,8 @@ def is_apart(check: dict, distance: float) -> bool:
     return float(check["min_distance_m"]) > distance
 
 
-def _project(stage, aa: np.ndarray) -> np.ndarray:
-    out = np.array(stage(aa), dtype=np.float64).reshape(NUM_JOINTS, 3)
+def _project(stage, aa: np.ndarray, base: np.ndarray) -> np.ndarray:
+    out = np.array(stage(aa, base), dtype=np.float64).reshape(NUM_JOINTS, 3)
     out[0] = aa[0]  # the root stays the base pair's
     return out
 
@@ -459,12 +463,11 @@ def augment_item(
     sec = {"perturb": 0.0, "check": 0.0, "resolve": 0.0}
     t = time.process_time()
     if rng is not None:
-        noisy = apply_noise(
-            np.stack([a.axis_angle, b.axis_angle]), noise_axis_angle(rng, table, (2,))
-        )
+        base = np.stack([a.axis_angle, b.axis_angle])
+        noisy = apply_noise(base, noise_axis_angle(rng, table, (2,)))
         try:
             if stages.project is not None:
-                noisy = np.stack([_project(stages.project, p) for p in noisy])
+                noisy = np.stack([_project(stages.project, p, q) for p, q in zip(noisy, base)])
             a, b = Pose(noisy[0], a.transl, a.body), Pose(noisy[1], b.transl, b.body)
         except _STAGE_ERRORS as e:
             return ItemResult(

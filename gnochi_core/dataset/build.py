@@ -264,11 +264,21 @@ def summarize(plan: Plan, records: dict) -> dict:
             d["base_pairs"] += st["base_pairs"]
             d["attempted"] += st["attempted"]
             d["pairs"] += st["kept"]
+        if g["params"].get("real"):  # real-pose synth groups: A's captured frame, how far moved
+            moved = st.get("a_moved_deg", {"n": 0, "sum": 0.0})
+            for d in (ps, pa):
+                d["real_base_pairs"] = d.get("real_base_pairs", 0) + st["base_pairs"]
+                m = d.setdefault("a_moved_deg", {"n": 0, "sum": 0.0})
+                m["n"] += moved["n"]
+                m["sum"] += moved["sum"]
         ps[f"{g['split']}_pairs"] += st["kept"]
     for ps in per_source.values():
         ps["groups"] = len(ps["groups"])
         for pa in ps["per_archetype"].values():
             pa["groups"] = len(pa["groups"])
+        for d in (ps, *ps["per_archetype"].values()):
+            if "a_moved_deg" in d:  # the mean over real-mode base pairs
+                d["a_moved_deg"] = _mean(d["a_moved_deg"]) if d["a_moved_deg"]["n"] else None
     checked = total["inter_after_cm3"]["n"]
     split_pairs = {"train": 0, "test": 0}
     split_groups = {"train": set(), "test": set()}

@@ -15,7 +15,9 @@ and per stage, and docs/dataset.md keeps the measured figures.
 Base sources:
 
 - ``synth``: every archetype of `gnochi_core.synth.synthesizer` (or a list), in seed groups of
-  ``pairs_per_group`` base pairs; one group = one (archetype, seed).
+  ``pairs_per_group`` base pairs; one group = one (archetype, seed). A share
+  ``real_fraction`` of the groups is made in real-pose mode (`gnochi_core.synth.real_base`:
+  person A is a captured frame of the training pose set, ``real_poses``).
 - ``bvh``: two-person BVH takes, when configured: ``bvh.takes`` in the config, or the
   environment variable ``GNOCHI_BVH_PAIRS`` (see `gnochi_core.dataset.sources`). One take =
   one group.
@@ -139,7 +141,8 @@ PRESETS: dict[str, BuildConfig] = {
         hi4d={"root": "", "stride": 5, "max_frames_per_sequence": 4},
     ),
     # >= 100 pairs, quickly: the three archetypes that keep contact best under noise (body
-    # contact, not hand contact), 3 archetypes x 2 groups x 3 base pairs x (1 + 7 variants).
+    # contact, not hand contact), 3 archetypes x 2 groups x 3 base pairs x (1 + 7 variants);
+    # one group of each archetype in real-pose mode (A a captured frame of the training set).
     "tiny": BuildConfig(
         preset="tiny",
         variants=7,
@@ -149,6 +152,7 @@ PRESETS: dict[str, BuildConfig] = {
             "archetypes": ["hug", "side_hug", "back_to_back"],
             "groups_per_archetype": 2,
             "pairs_per_group": 3,
+            "real_fraction": 0.5,
         },
         bvh={"takes": [], "stride": 10, "max_pairs_per_take": 4},
         hi4d={"root": "", "stride": 5, "max_frames_per_sequence": 4},
@@ -174,7 +178,14 @@ PRESETS: dict[str, BuildConfig] = {
             "max_translation": 0.06,
             "sdf": "rigid",
         },
-        synth={"archetypes": "all", "total_groups": 100, "pairs_per_group": 32},
+        # 35 of the 100 groups in real-pose mode: A is a captured CMU frame of the training
+        # set (subjects disjoint from the benchmark), so the conditioning poses are real
+        synth={
+            "archetypes": "all",
+            "total_groups": 100,
+            "pairs_per_group": 32,
+            "real_fraction": 0.35,
+        },
         bvh=_bvh_default(),
         hi4d=_hi4d_default(),
     ),

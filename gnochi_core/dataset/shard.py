@@ -70,6 +70,7 @@ def new_stats() -> dict:
         "inter_before_cm3": acc(),
         "inter_after_cm3": acc(),
         "inter_kept_cm3": acc(),
+        "a_moved_deg": acc(),  # real-mode synth base pairs: how far A moved from its frame
         "seconds": {"load": 0.0, "perturb": 0.0, "check": 0.0, "resolve": 0.0},
     }
 
@@ -100,8 +101,10 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
         report(stats["base_missing"] * (spec.variants + 1 - first))
     gkey = zlib.crc32(group["name"].encode())
     rows = {k: [] for k in SHARD_KEYS}
-    for i, (a, b) in enumerate(base):
+    for i, (a, b, *info) in enumerate(base):
         stats["base_pairs"] += 1
+        if info and "a_moved_deg" in info[0]:
+            _acc(stats["a_moved_deg"], float(info[0]["a_moved_deg"]))
         t = time.process_time()
         base_check = (spec.stages.screen or spec.stages.check)(body, a, b)
         stats["seconds"]["check"] += time.process_time() - t

@@ -8,6 +8,9 @@ pairs on demand, inside a worker. Both calls are deterministic.
                                                             #  "base_pairs", "identity", "params"}
     source.load(group: dict, start: int, stop: int, body) -> list[tuple[Pose, Pose]]  # world
 
+A loaded base pair may carry a third element, a dict of per-pair figures the build summary
+averages (real-mode synth pairs: ``{"a_moved_deg"}``).
+
 ``name`` is unique in a dataset ("synth/hug/007", "bvh/take01", "hi4d/pair00/hug00");
 ``identity`` names what the group was made from (a synth seed, a take's files, a sequence
 folder), so `gnochi dataset stats` can check that nothing made from the same material is
@@ -16,7 +19,12 @@ in both splits. ``params`` is JSON that `load` needs.
 Configuration (see `gnochi_core.dataset.presets`):
 
 - synth: ``{"archetypes": "all" | [names], "max_archetypes": k, "groups_per_archetype": g |
-  "total_groups": G, "pairs_per_group": n}``.
+  "total_groups": G, "pairs_per_group": n, "real_fraction": f, "real_poses": folder}``.
+  A share ``f`` of each archetype's groups (``round(f * count)`` over the cumulative counts, so
+  ``round(f * G)`` in all) is made in real-pose mode (`synth.real_base`: person A is a captured
+  frame of ``real_poses``, default the training set ``assets/poses_train/``; the benchmark set
+  ``assets/poses_real/`` is refused). Such a group is "synth/<archetype>/real-NNN", with the
+  archetype as its label and ``"real": true`` in its params.
 - bvh: ``{"takes": [...] | None, "stride": s, "max_pairs_per_take": m}``. With ``takes: None``
   the environment variable ``GNOCHI_BVH_PAIRS`` is read: entries separated by ``os.pathsep``
   (``:`` on Linux and macOS), each ``A.bvh,B.bvh`` (the two people of one take, in one world
@@ -93,9 +101,26 @@ class SynthSource:
             per = [total // len(names) + (i < total % len(names)) for i in range(len(names))]
         else:
             per = [int(options.get("groups_per_archetype", 1))] * len(names)
+        frac = float(options.get("real_fraction", 0.0))
+        if not 0.0 <= frac <= 1.0:
+            raise ValueError(f"synth: real_fraction must lie in [0, 1], got {frac!r}")
+        cum = np.cumsum([0] + per)
+        reals = [round(frac * cum[i + 1]) - round(frac * cum[i]) for i in range(len(per))]
+        poses = _real_pose_params(options) if any(reals) else {}
         out = []
-        for name, g_count in zip(names, per, strict=True):
-            for g in range(g_count):
+        for name, g_count, r_count in zip(names, per, reals, strict=True):
+            for g in range(r_count):
+                s = group_seed(seed, "synth", name, "real", g)
+                out.append(
+                    {
+                        "name": f"synth/{name}/real-{g:03d}",
+                        "archetype": name,
+                        "base_pairs": n,
+                        "identity": f"synth:{name}:{s}:real",
+                        "params": {"archetype": name, "seed": s, "n": n, "real": True, **poses},
+                    }
+                )
+            for g in range(g_count - r_count):
                 s = group_seed(seed, "synth", name, g)
                 out.append(
                     {
@@ -111,8 +136,43 @@ class SynthSource:
     def load(self, group: dict, start: int, stop: int, body) -> list[tuple[Pose, Pose]]:
         """The group's pairs [start:stop]; fewer when the synthesizer rejected too many."""
         p = group["params"]
+        if p.get("real"):
+            from gnochi_core.synth.real_base import synthesize_real
+
+            pairs = synthesize_real(
+                p["archetype"], n=p["n"], seed=p["seed"], body=body, poses=p.get("poses")
+            )
+            return [
+                (pr.a, pr.b, {"a_moved_deg": pr.meta["a_moved_deg"]}) for pr in pairs[start:stop]
+            ]
         pairs = _synth_module().synthesize(p["archetype"], n=p["n"], seed=p["seed"], body=body)
         return [(pr.a, pr.b) for pr in pairs[start:stop]]
+
+
+def _real_pose_params(options: dict) -> dict:
+    """{"poses": folder or None (the training set), "poses_sha": digest of its frames}: the
+    real pose set of real-mode groups, refusing the benchmark set."""
+    import hashlib
+
+    from gnochi_core.io.real_poses import REAL_POSES_DIR, real_pose_names
+    from gnochi_core.synth.real_base import TRAIN_POSES_DIR
+
+    folder = options.get("real_poses")
+    path = Path(folder).expanduser().resolve() if folder else TRAIN_POSES_DIR
+    if path == REAL_POSES_DIR.resolve():
+        raise ValueError(
+            f"synth: real_poses {path} is the benchmark set (held out); use the training set"
+        )
+    names = real_pose_names(path) if path.is_dir() else []
+    if not names:
+        raise ValueError(
+            f"synth: real_fraction needs real poses, but {path} holds none (SS_TT_fK.json); "
+            "set synth.real_poses to a gnochi-real-poses/1 folder"
+        )
+    h = hashlib.sha256()
+    for n in names:
+        h.update(n.encode() + b"\0" + (path / f"{n}.json").read_bytes())
+    return {"poses": str(path) if folder else None, "poses_sha": h.hexdigest()[:16]}
 
 
 # --------------------------------------------------------------------------------- bvh

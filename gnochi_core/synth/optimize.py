@@ -133,6 +133,10 @@ class Problem:
     contact_align (B, C) (0 on padding); soles (2, Kf) left and right; buttocks (Kb,);
     seated (2, B) bool; balance (2, B) weights (0 = no balance term); stiffness (2, B, 2, 24)
     per-joint pull toward the hint's local and world rotations; capsules (24, 7).
+    Optional: free (2, B, 24) bool, the joints the optimizer may move (None: all); a person
+    whose root (joint 0) is not free also keeps its root translation, unfitted to the floor;
+    a joint that is not free keeps its aa0 value exactly, unprojected. anchor (2, B, 24, 3):
+    the poses the hint terms pull toward (None: aa0).
     """
 
     aa0: np.ndarray
@@ -152,6 +156,8 @@ class Problem:
     balance: np.ndarray
     stiffness: np.ndarray
     capsules: np.ndarray
+    free: np.ndarray | None = None
+    anchor: np.ndarray | None = None
 
 
 # ------------------------------------------------------------------------ pure functions
@@ -396,15 +402,24 @@ def _optimize(prob: Problem, cfg: OptConfig, limits: JointLimits, dtype):
     A_, B_ = slice(0, nb), slice(nb, 2 * nb)
     rad = pt["caps"][:, 6]
     with torch.no_grad():
+        hold = aa0.clone()  # what joints that are not free keep
         aa0 = project_to_limits_torch(aa0, limits)
-        R0 = axis_angle_to_matrix(aa0)
-        G0 = _Posed(pt, aa0, t0).G[..., :3, :3]
+        ref = aa0
+        if prob.anchor is not None:
+            ref = torch.as_tensor(prob.anchor, dtype=dtype).reshape(2 * nb, NUM_JOINTS, 3)
+            ref = project_to_limits_torch(ref, limits)
+        R0 = axis_angle_to_matrix(ref)
+        G0 = _Posed(pt, ref, t0).G[..., :3, :3]
+        free = torch.ones(2 * nb, NUM_JOINTS, dtype=torch.bool)
+        if prob.free is not None:
+            free = torch.as_tensor(np.asarray(prob.free, dtype=bool).reshape(2 * nb, NUM_JOINTS))
+            aa0 = torch.where(free[..., None], aa0, hold)
         # put each person's support on the floor
         soles, butt = _floor_lows(_Posed(pt, aa0, t0).x, pt)
         low = torch.where(
             pt["seated"] > 0, torch.minimum(soles.min(-1).values, butt), soles.min(-1).values
         )
-        t0[:, 1] -= low
+        t0[:, 1] -= torch.where(free[:, 0], low, torch.zeros_like(low))
         caps0 = _Posed(pt, aa0, t0).caps
         self_allow = torch.clamp(capsule_distance_matrix(caps0, rad, caps0, rad), max=0.0) - 0.005
     k_joint, k_world = pt["stiffness"][:, 0], pt["stiffness"][:, 1]  # (P, 24) each
@@ -460,7 +475,8 @@ def _optimize(prob: Problem, cfg: OptConfig, limits: JointLimits, dtype):
         opt.step()
         sched.step()
         with torch.no_grad():
-            aa.copy_(project_to_limits_torch(aa, limits))
+            aa.copy_(torch.where(free[..., None], project_to_limits_torch(aa, limits), hold))
+            tr.copy_(torch.where(free[:, :1], tr, t0))
         if step == cfg.steps - 1:
             info = {
                 "loss": loss.detach().numpy(),

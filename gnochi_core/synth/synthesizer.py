@@ -433,6 +433,12 @@ def run_synth_many(
                 results[a.name].seconds += share + time.perf_counter() - t1
         if progress is not None:
             progress(results)
+    return finish_results(prep, results, n)
+
+
+def finish_results(prep, results: dict, n: int, mode: str = "") -> dict:
+    """Each archetype's accepted pairs in attempt order, indexed, with their diversity; a
+    warning for an archetype that fell short of n. mode: a tag for the warning (" (real)")."""
     for r in results.values():
         r.pairs.sort(key=lambda p: p.meta["attempt"])
         for k, pr in enumerate(r.pairs):
@@ -440,8 +446,9 @@ def run_synth_many(
         r.diversity_m = pair_diversity(prep.body, r.pairs)
         if len(r.pairs) < n:
             log.warning(
-                "%s: only %d of %d pairs passed in %d attempts (%s)",
+                "%s%s: only %d of %d pairs passed in %d attempts (%s)",
                 r.archetype,
+                mode,
                 len(r.pairs),
                 n,
                 r.attempts,
