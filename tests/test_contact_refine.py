@@ -155,9 +155,10 @@ def test_far_target_is_out_of_reach_and_nothing_moves(cp):
 
 def test_target_behind_r_is_not_reached_for(cp):
     """standing, seed 0, reaction 1: R stands back to back with C; C's shoulder lies behind R,
-    and a reach backwards over R's head is refused."""
+    and a reach backwards over R's head is refused (R not allowed to turn)."""
     from gnochi_core.collision.metrics.check import check_pair
 
+    cp = Copilot(cp.body, cp.models, part_sdf=cp.part_sdf, touch_turn=False)
     pose_c, pose_r = _decoded(cp, "standing", 0, 1)
     plain, _ = cp.refine(pose_c, pose_r)
     out, info = cp.refine(pose_c, pose_r, touch=[SHOULDER])
@@ -386,3 +387,27 @@ def test_generate_touch_flag_refines_towards_the_target(tmp_path):
     assert (t["c_region"], t["r_region"]) == ("left_shoulder_top", "right_palm")
     assert isinstance(t["met"], bool) and (t["met"] or t["reason"])
     assert s["inter_cm3"] <= 1.0
+
+
+def test_target_behind_r_turns_r_to_face_it(cp):
+    """Real pose 138_12_f1, its seed, reaction 0: C's shoulder lies behind R. With turning (the
+    default) R turns about its pelvis to face C and its palm lands on the shoulder, every
+    guarantee kept; without, the target is refused as behind R and nothing moves."""
+    from gnochi_core.io.real_poses import load_real_poses
+
+    real = load_real_poses()
+    i = [n for n, _ in real].index("138_12_f1")
+    pose_c = real[i][1]
+    aa, t = cp.decode_poses(pose_c, cp.sample_latents(2, i))
+    pose_r = Pose(aa[0], t[0])
+    out, info = cp.refine(pose_c, pose_r, touch=[SHOULDER])
+    (tg,) = info["targets"]
+    assert tg["met"] and info["touch_stage"] == "met"
+    assert abs(info["touch_turn_deg"]) > 45
+    assert tg["distance_before_m"] > 0.1  # measured from R as it stood, before the turn
+    assert _target_distance(cp, pose_c, out, *SHOULDER) <= 0.01 + 1e-6
+    assert info["refine_inter_cm3"] <= 1.0
+    still = Copilot(cp.body, cp.models, part_sdf=cp.part_sdf, touch_turn=False)
+    _, info2 = still.refine(pose_c, pose_r, touch=[SHOULDER])
+    assert info2["targets"][0]["reason"].startswith("behind R")
+    assert "touch_turn_deg" not in info2

@@ -271,3 +271,26 @@ def test_decode_matches_the_relative_placement(cp):
     rs = cp.generate(pose, 3, seed=2)
     e = cp.prior_energy(np.stack([r.pose.axis_angle for r in rs]))
     assert [r.prior_energy for r in rs] == pytest.approx(list(e), rel=1e-6)
+
+
+def test_refine_does_not_keep_a_contorted_resolver_result(cp):
+    """A resolver result whose prior energy rises more than REFINE_ENERGY_RISE over R as given
+    is not kept: the rigid stages move R as given, its joints untouched."""
+    from gnochi_core.copilot.refine import REFINE_ENERGY_RISE, Refiner
+
+    c = resolve_pose("standing")
+    aa0, t0 = c.axis_angle.copy(), c.transl + np.array([0.0, 0.0, 0.2])  # deep overlap
+
+    def energy(aa):  # any change of the joints reads as contorted
+        return np.where(np.abs(aa - aa0).max(axis=(1, 2)) < 1e-12, 100.0, 1000.0)
+
+    ref = Refiner(cp.body, cp.part_sdf, cp.skin_faces, c, 5, energy)
+    aa, t, info = ref.run(aa0, t0, True)
+    assert info["refine_stage"] in ("backstop", "pull-in")
+    np.testing.assert_array_equal(aa, aa0)
+    assert info["refine_inter_cm3"] <= 1.0 and ref.touching(aa, t, info["refine_inter_cm3"])
+    # without the energy test the same refine keeps the resolver's changed joints
+    free = Refiner(cp.body, cp.part_sdf, cp.skin_faces, c, 5)
+    aa_f, _, info_f = free.run(aa0, t0, True)
+    assert not np.array_equal(aa_f, aa0) and info_f["refine_stage"] != "backstop"
+    assert 0 < REFINE_ENERGY_RISE < 1

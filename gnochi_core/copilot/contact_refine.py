@@ -86,11 +86,21 @@ class TouchRefiner:
     sets; limits: `JointLimits`."""
 
     def __init__(
-        self, refiner, model, regions: dict, limits, max_root_m: float = MAX_ROOT_M, energy=None
+        self,
+        refiner,
+        model,
+        regions: dict,
+        limits,
+        max_root_m: float = MAX_ROOT_M,
+        energy=None,
+        turn: bool = True,
     ):
+        """turn: when every unmet target is behind R or out of its reach, R may turn about
+        its pelvis to face them and be refined again from there (`_turned`)."""
         self.ref, self.model, self.regions, self.limits = refiner, model, regions, limits
         self.max_root_m = float(max_root_m)
         self.energy = energy
+        self.turn = bool(turn)
         out_c = refiner.out_c
         c_sdf = refiner.posed_sdf_c()
         c_rigid = refiner.part_sdf.pose(out_c.transforms, blend=False)
@@ -113,8 +123,10 @@ class TouchRefiner:
         info["refine_root_move_m"] = float(np.hypot(*(np.asarray(t) - t0)[[0, 2]]))
         return aa, t, info
 
-    def touch(self, aa_b, t_b, alternatives):
-        """The touch stages from a valid R (aa_b, t_b): (aa, t, info)."""
+    def touch(self, aa_b, t_b, alternatives, turn: bool | None = None):
+        """The touch stages from a valid R (aa_b, t_b): (aa, t, info). turn: as the
+        constructor's (None: that one)."""
+        turn = self.turn if turn is None else turn
         rs = self.reach
         verts_b, G_b, _ = self.model.pose(_mats(aa_b), t_b)
         name, goals, targets, before = self._choose(alternatives, verts_b)
@@ -170,6 +182,10 @@ class TouchRefiner:
             root |= need > 0
             live.append(i)
         if not any(not met0[i] for i in live):
+            if turn:
+                out = self._turned(aa_b, t_b, alternatives, goals, met0, before, verts_b, G_b)
+                if out is not None:
+                    return out
             return report(aa_b, t_b, met0, reasons, before, "unmet")
         # 4. the reach, redone without the targets it cannot meet
         res, live, fails, root = self._reach(aa_b, t_b, goals, live, root)
@@ -195,6 +211,35 @@ class TouchRefiner:
         return report(aa, t, met, reasons, after, "met" if met.all() else "partial", inter)
 
     # ------------------------------------------------------------------ stages
+    def _turned(self, aa_b, t_b, alternatives, goals, met0, before, verts, G):
+        """R turned about its pelvis (a yaw) to face the unmet targets, made valid and touching
+        by the plain refine, then touched from there (without turning again): (aa, t, info),
+        kept only when it meets more targets than R as it stood; else None. info's moves and
+        distances before are measured from R as it stood; touch_turn_deg is the yaw."""
+        aims = [self.reach.aim(g, verts)[0] for g, m in zip(goals, met0, strict=True) if not m]
+        d = np.mean(aims, axis=0) - G[0, :3, 3]
+        fwd = G[_SPINE3, :3, 2]
+        yaw = float(np.arctan2(fwd[2] * d[0] - fwd[0] * d[2], fwd[0] * d[0] + fwd[2] * d[2]))
+        if abs(yaw) < np.radians(15.0):
+            return None  # facing them already: turning changes nothing
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = _mats(aa_b)
+        rot[0] = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ rot[0]
+        aa_t = np.array(aa_b, dtype=np.float64)
+        aa_t[0] = _aa(rot[:1])[0]
+        aa_r, t_r, _ = self.ref.run(aa_t, t_b, True)
+        aa, t, info = self.touch(aa_r, t_r, alternatives, turn=False)
+        met = np.array([tg["met"] for tg in info["targets"]])
+        if met.sum() <= met0.sum():
+            return None
+        for tg, b in zip(info["targets"], before, strict=True):
+            tg["distance_before_m"] = float(b)
+        info["touch_turn_deg"] = float(np.degrees(yaw))
+        info["touch_joint_change_rad"] = joint_rotation_change(aa_b, aa)
+        info["touch_max_joint_change_rad"] = float(_rel_angles(aa_b, aa).max())
+        info["touch_root_move_m"] = float(np.hypot(*(np.asarray(t) - t_b)[[0, 2]]))
+        return aa, t, info
+
     def _choose(self, alternatives, verts_b):
         """The reading whose targets lie nearest in all: (name, goals, targets, distances)."""
         best = None

@@ -105,16 +105,19 @@ class Copilot:
         part_sdf=None,
         any_mode: str = "classifier",
         make_contact: bool = True,
+        touch_turn: bool = True,
     ):
         """make_contact: the refine brings every R into contact with C (a valid R that does not
         touch slides towards C until it does, `Refiner`'s pull-in); False keeps contact only
-        where R touched C as decoded."""
+        where R touched C as decoded. touch_turn: a touch target behind R or beyond its reach
+        may turn R about its pelvis to face it (`contact_refine.TouchRefiner`)."""
         if any_mode not in ANY_MODES:
             raise ValueError(f"any_mode must be one of {ANY_MODES}, got {any_mode!r}")
         self.body = body
         self.models = models
         self.any_mode = any_mode
         self.make_contact = bool(make_contact)
+        self.touch_turn = bool(touch_turn)
         self._part_sdf = part_sdf
         self._rest_pelvis = body.rest_joints()[0]
         self._theta_c_cache: tuple[bytes | None, np.ndarray | None] = (None, None)
@@ -433,15 +436,22 @@ class Copilot:
         """Refine each R; alternatives: None, or per reaction its touch readings (or None)."""
         from gnochi_core.copilot.refine import Refiner
 
-        ref = Refiner(self.body, self.part_sdf, self.skin_faces, pose_c, max_steps)
+        energy = None if self.models.prior is None else self.prior_energy
+        ref = Refiner(self.body, self.part_sdf, self.skin_faces, pose_c, max_steps, energy)
         keep = True if self.make_contact else None
         if alternatives is None:
             out = [ref.run(a, t, keep) for a, t in zip(aa_r, tr)]
         else:
             from gnochi_core.copilot.contact_refine import TouchRefiner
 
-            energy = None if self.models.prior is None else self.prior_energy
-            tref = TouchRefiner(ref, self.touch_model, self.regions, self.limits, energy=energy)
+            tref = TouchRefiner(
+                ref,
+                self.touch_model,
+                self.regions,
+                self.limits,
+                energy=energy,
+                turn=self.touch_turn,
+            )
             out = [
                 ref.run(a, t, keep) if alt is None else tref.run(a, t, alt, keep)
                 for a, t, alt in zip(aa_r, tr, alternatives)

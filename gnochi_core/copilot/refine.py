@@ -29,6 +29,9 @@ BACKSTOP_TOL_M = 0.002
 BACKSTOP_START_M = 0.01
 #: Horizontal directions the backstop tries, fanned evenly around C's pelvis -> R's pelvis.
 BACKSTOP_DIRECTIONS = 8
+#: A resolver result whose pose prior energy (21 body joints) rises by more than this share
+#: over R as given is contorted: the refine goes on to the rigid stages from R as given.
+REFINE_ENERGY_RISE = 0.25
 #: The contact test queries the vertices of each body within this distance (m) of the other's
 #: bounding box: 1 cm of contact plus a margin well above the part SDF's error (< 4 mm).
 TOUCH_BOX_M = 0.025
@@ -43,7 +46,9 @@ class Refiner:
     (Inter <= 1 cm³, and in contact when R was or `run`'s keep_contact asks) is returned:
 
     1. ``resolver``: one resolver pass; 2. ``resolver x2``: a second pass from where the
-    first stopped (at its step limit); 3. ``input``: R as given, when it is valid and
+    first stopped (at its step limit); a resolver result that contorts R (prior energy up by
+    more than REFINE_ENERGY_RISE, with `energy`) is not kept, and the rigid stages below then
+    start from R as given; 3. ``input``: R as given, when it is valid and
     touching and the resolver pushed it out of contact; 4. ``backstop+resolver`` /
     ``backstop``: R (the passes' best) translated rigidly, horizontally, the least distance
     that clears it (`push_out`), then a resolver pass from there, kept when it is still
@@ -64,9 +69,12 @@ class Refiner:
         skin_faces: np.ndarray,
         pose_c: Pose,
         max_steps: int | None = None,
+        energy=None,
     ):
         """body: the `Body`; part_sdf: its fast part SDF (`collision.sdf.fast`); skin_faces:
-        (F', 3) the main-skin faces the exact check measures (`main_skin_faces`)."""
+        (F', 3) the main-skin faces the exact check measures (`main_skin_faces`); energy:
+        axis_angle (n, 24, 3) -> (n,) pose prior energies, or None (no plausibility test)."""
+        self.energy = energy
         from gnochi_core.collision.metrics.lattice import VOXEL
 
         self.body, self.part_sdf, self.pose_c, self.voxel = body, part_sdf, pose_c, VOXEL
@@ -188,8 +196,21 @@ class Refiner:
                 },
             )
 
+        e0 = once(lambda: self._energy(aa0))
+
+        def plausible(aa):
+            """The resolver did not contort R: its energy rose at most REFINE_ENERGY_RISE."""
+            if self.energy is None or aa is aa0:
+                return True
+            base = e0()
+            return not np.isfinite(base) or self._energy(aa) <= base * (1.0 + REFINE_ENERGY_RISE)
+
         def keeps(aa, t, inter):
-            return inter <= limit and (self.touching(aa, t, inter) or not must_touch())
+            return (
+                inter <= limit
+                and (self.touching(aa, t, inter) or not must_touch())
+                and plausible(aa)
+            )
 
         aa, t, n = self.resolve(aa0, t0)
         steps += n
@@ -206,6 +227,8 @@ class Refiner:
         if i0() <= limit and touching0():
             return done("input", aa0, t0, i0())
         inter, aa, t = best
+        if not plausible(aa):  # contorted: the rigid stages start from R as given
+            inter, aa, t = i0(), aa0, t0
         d0 = self.direction(aa, t)
         if inter > limit:
             s, d = self.push_out(aa, t, d0)
@@ -214,7 +237,7 @@ class Refiner:
             aa_r, t_r, n = self.resolve(aa, t_b)
             steps += n
             i_r = self.inter(aa_r, t_r)
-            if i_r <= limit and self.touching(aa_r, t_r, i_r):
+            if i_r <= limit and self.touching(aa_r, t_r, i_r) and plausible(aa_r):
                 return done("backstop+resolver", aa_r, t_r, i_r, s)
             return done("backstop", aa, t_b, i_b, s)
         s = self.pull_in(aa, t, d0)
@@ -222,6 +245,9 @@ class Refiner:
             return done("resolver", aa, t, inter)
         t_p = t - s * d0
         return done("pull-in", aa, t_p, self.inter(aa, t_p), s)
+
+    def _energy(self, aa) -> float:
+        return float(self.energy(np.asarray(aa, dtype=np.float64)[None])[0])
 
     # -------------------------------------------------------------- rigid moves
     def direction(self, aa, t) -> np.ndarray:
