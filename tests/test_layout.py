@@ -222,3 +222,12 @@ def test_readme_table_matches_the_tree():
     }
     tree |= {p.stem for p in (ROOT / PACKAGE).glob("*.py") if not p.stem.startswith("__")}
     assert listed == tree
+
+
+def test_test_files_have_unique_names():
+    """pytest imports test files by basename (the folders have no __init__.py): two files of
+    one name in tests/ and tests/blender/ stop the whole run at collection."""
+    tests = Path(__file__).resolve().parent
+    names = [p.name for p in tests.rglob("test_*.py")]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    assert not dup, f"test files sharing a name: {dup}; rename one"
