@@ -158,12 +158,12 @@ bpy.context.scene.gnochi.reaction = None
 b = importlib.import_module(ADDON + ".bridge")
 saved, b._cache["copilot"] = b._cache["copilot"], None
 import gnochi_core.copilot.copilot as C
-real_default = C.Copilot.default
+real_from_files = C.Copilot.from_files
 def _missing(*a, **k):
     raise FileNotFoundError("no shipped weights: reinstall the GNOCHI extension")
-C.Copilot.default = staticmethod(_missing)
+C.Copilot.from_files = staticmethod(_missing)
 assert "no shipped weights" in call_error()
-C.Copilot.default = real_default
+C.Copilot.from_files = real_from_files
 b._cache["copilot"] = saved
 assert "GNOCHI reaction" not in bpy.data.objects
 
