@@ -83,7 +83,11 @@ def run(repeat: int = 7) -> dict:
     met = []
 
     def refine_touch():
-        met[:] = [t["met"] for i in cp._refine(pose, aa, tr, None, alts)[2] for t in i["targets"]]
+        met[:] = [
+            t["met"]
+            for i in cp._refine(pose, aa, tr, None, [alts] * len(aa))[2]
+            for t in i["targets"]
+        ]
 
     plain = median_time(lambda: cp._refine(pose, aa, tr), max(1, repeat // 2)) / len(aa)
     ours = median_time(refine_touch, max(1, repeat // 2)) / len(aa)
