@@ -1,7 +1,9 @@
 """The exact refine and the touch refine on real poses (the Q12 tables of docs/results.md).
 
 For `--poses` real CMU poses (evenly spaced over the shipped benchmark set) and `--samples`
-reactions each (seed = the pose's index), decoded with the shipped weights (CapFix on):
+reactions each (seed = the pose's index), decoded with the shipped weights or `--weights`
+(CapFix on; labelled weights draw "any" labels as `Copilot.generate` does, and for the touch
+refine among the labels that make the touch, `Copilot.touch_labels`):
 
 - the plain refine (`Copilot.refine`): exact lattice Inter, contact (part-SDF estimate), prior
   energy before and after, seconds;
@@ -23,19 +25,30 @@ from pathlib import Path
 import numpy as np
 
 
-def run(poses: int, samples: int, touch: str | None, turn: bool, out: Path) -> None:
+def run(
+    poses: int, samples: int, touch: str | None, turn: bool, out: Path, weights, variant
+) -> None:
     from gnochi_core.copilot.copilot import Copilot
     from gnochi_core.io.real_poses import load_real_poses
+    from gnochi_core.pose import Pose
 
     real = load_real_poses()
     idx = np.unique(np.round(np.linspace(0, len(real) - 1, poses)).astype(int))
-    cp = Copilot.default()
+    cp = Copilot.from_files(weights=weights, variant=variant)
     cp.touch_turn = turn
+    among = cp.touch_labels(touch) if touch else []
     rows = []
     for i in idx:
         name, pose_c = real[i]
-        aa, t = cp.decode_poses(pose_c, cp.sample_latents(samples, int(i)))
-        from gnochi_core.pose import Pose
+        z = cp.sample_latents(samples, int(i))
+        # the plain refine's R as `generate` decodes it for "any"; the touch refine's R with
+        # the labels the touch draws among (the same latents; the same R without labels)
+        free = cp.choose_labels(pose_c, samples, rng=np.random.default_rng([int(i), 1]))
+        aa, t = cp.decode_poses(pose_c, z, labels=free)
+        steered = cp.choose_labels(
+            pose_c, samples, rng=np.random.default_rng([int(i), 1]), among=among
+        )
+        aa_t, t_t = cp.decode_poses(pose_c, z, labels=steered) if among else (aa, t)
 
         for k in range(samples):
             pose_r = Pose(aa[k], t[k])
@@ -45,6 +58,7 @@ def run(poses: int, samples: int, touch: str | None, turn: bool, out: Path) -> N
             row = {
                 "pose": name,
                 "sample": k,
+                "label": free[k],
                 "plain_seconds": time.perf_counter() - t0,
                 "plain_inter_cm3": info["refine_inter_cm3"],
                 "plain_stage": info["refine_stage"],
@@ -54,8 +68,9 @@ def run(poses: int, samples: int, touch: str | None, turn: bool, out: Path) -> N
             }
             if touch:
                 t0 = time.perf_counter()
-                r, ti = cp.refine(pose_c, pose_r, touch=touch)
+                r, ti = cp.refine(pose_c, Pose(aa_t[k], t_t[k]), touch=touch)
                 row.update(
+                    touch_label=steered[k],
                     touch_seconds=time.perf_counter() - t0,
                     touch_stage=ti["touch_stage"],
                     touch_met=[bool(x["met"]) for x in ti["targets"]],
@@ -93,6 +108,7 @@ def summary(files: list[Path]) -> dict:
         out.update(
             touch=touch,
             touch_met=float(np.mean(met)),
+            touch_labels=dict(Counter(r.get("touch_label", "any") for r in rows)),
             touch_inter_le_1=float(np.mean([r["touch_inter_cm3"] <= 1.0 for r in rows])),
             energy_touch=float(np.mean([r["energy_touch"] for r in rows])),
             touch_seconds_median=float(np.median([r["touch_seconds"] for r in rows])),
@@ -119,6 +135,8 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=2)
     ap.add_argument("--touch", help="a touch target or label (default: the plain refine only)")
     ap.add_argument("--no-turn", action="store_true", help="the touch refine may not turn R")
+    ap.add_argument("--weights", help="a weights folder (default: the shipped weights)")
+    ap.add_argument("--variant", help="the cVAE variant in --weights (default: e where present)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--summary", nargs="+", type=Path, help="summarize earlier --out files")
     a = ap.parse_args()
@@ -127,7 +145,7 @@ def main() -> None:
         return
     if a.out is None:
         ap.error("--out is required unless --summary")
-    run(a.poses, a.samples, a.touch, not a.no_turn, a.out)
+    run(a.poses, a.samples, a.touch, not a.no_turn, a.out, a.weights, a.variant)
     print(json.dumps(summary([a.out]), indent=1))
 
 

@@ -136,6 +136,31 @@ def test_any_draws_labels_from_the_classifier(trained):
     assert p.shape == (2, 2) and np.allclose(p.sum(-1), 1.0)
 
 
+def test_a_touch_draws_the_labels_that_make_it(trained):
+    """With "any", an explicit touch decodes each sample with an interaction whose declared
+    contacts include it (backs together: back_to_back, never hug), in either any_mode; a
+    chosen interaction, or a touch no interaction makes, is left as it was."""
+    m = load_models(trained["w"], variant="e")
+    body = Body(load_body_data("open"))
+    cp = Copilot(body, m)
+    pc = _standing()
+    assert cp.touch_labels("upper_back:upper_back") == ["back_to_back"]
+    assert cp.touch_labels("left_sole:left_sole") == []
+    assert cp.touch_labels("hug") == []
+    free = {r.interaction for r in cp.generate(pc, n=24, seed=2)}
+    assert free == {"hug", "back_to_back"}  # without the touch both are drawn
+    rs = cp.generate(pc, n=3, seed=2, refine=True, touch="upper_back:upper_back")
+    assert [r.interaction for r in rs] == ["back_to_back"] * 3
+    tok = Copilot(body, m, any_mode="token")
+    rs = tok.generate(pc, n=2, seed=2, refine=True, touch="upper_back:upper_back")
+    assert [r.interaction for r in rs] == ["back_to_back"] * 2
+    rs = cp.generate(pc, n=2, seed=2, refine=True, touch="upper_back:upper_back", interaction="hug")
+    assert [r.interaction for r in rs] == ["hug"] * 2
+    rng = np.random.default_rng(0)
+    drawn = cp.choose_labels(pc, 24, "any", rng, among=cp.touch_labels("left_sole:left_sole"))
+    assert set(drawn) == {"hug", "back_to_back"}
+
+
 def test_unknown_interaction_lists_the_valid_ones(trained):
     cp = Copilot(Body(load_body_data("open")), load_models(trained["w"], variant="e"))
     with pytest.raises(ValueError, match="valid: any, hug, back_to_back"):

@@ -60,3 +60,23 @@ def test_unknown_label_lists_the_valid_ones(pair):
     body, regions, va, vb, _ = pair
     with pytest.raises(ValueError, match="labels: hug"):
         label_realization(va, vb, body.faces, regions, "tango")
+
+
+def test_labels_for_a_touch_are_those_that_make_it():
+    """A palm on a shoulder is made in the shoulder interactions (with C as either person,
+    mirrored or not), never in a handshake; a touch no interaction makes gives none."""
+    from gnochi_core.copilot.touch import labels_for_targets
+
+    shoulder = labels_for_targets("left_shoulder_top:right_palm")
+    assert "hand_on_shoulder" in shoulder and "hands_on_shoulders" in shoulder
+    assert "handshake" not in shoulder and "hug" not in shoulder
+    # the mirror of the same touch is made by the same one-handed interaction
+    assert "hand_on_shoulder" in labels_for_targets("right_shoulder_top:left_palm")
+    # every target must be among one reading's contacts
+    both = labels_for_targets("left_upper_back:right_palm,right_upper_back:left_palm")
+    assert "hug" in both and "handshake" not in both
+    assert set(both) <= set(labels_for_targets("left_upper_back:right_palm"))
+    assert labels_for_targets("left_sole:left_sole") == []
+    assert labels_for_targets("upper_back:upper_back", ["hug", "back_to_back"]) == ["back_to_back"]
+    with pytest.raises(ValueError, match="valid regions"):
+        labels_for_targets("left_shoulder_top:flipper")

@@ -22,7 +22,10 @@ Interactions: weights with an interaction vocabulary (variant e) decode R for a 
 p(label | θ_C), so samples stay in one interaction's placement each instead of averaging
 several; ``"token"`` decodes with the "any" slot the training's label dropout taught. With a
 label and the refine, the refine also brings R into the label's declared contacts (as
-``touch=label`` does), unless ``touch`` names other targets.
+``touch=label`` does), unless ``touch`` names other targets. An explicit touch with "any"
+draws each sample's label among the interactions whose declared contacts include that touch
+(`touch_labels`: a palm on a shoulder decodes R where a hand on the shoulder puts it), so the
+refine starts from a placement that can make it.
 
 Determinism: z comes from ``numpy.random.default_rng(seed)`` (PCG64, the same stream on every
 machine), the labels drawn for "any" from a second stream of the same seed (so z is the same
@@ -260,17 +263,33 @@ class Copilot:
         rng = np.random.default_rng(zlib.crc32(Z.tobytes()))
         return self._react(_check_pose(pose_c), Z, fix, refine, touch, c_role, interaction, rng)
 
-    def choose_labels(self, pose_c: Pose, n: int, interaction: str = ANY, rng=None) -> list[str]:
+    def choose_labels(
+        self, pose_c: Pose, n: int, interaction: str = ANY, rng=None, among=None
+    ) -> list[str]:
         """The label each of n samples decodes with: `interaction` itself, or for "any" with
         `any_mode` "classifier", draws from p(label | θ_C) (`rng`: a numpy Generator).
-        Weights without labels give "any" throughout."""
+        among: for "any", label names to draw from instead (by p(label | θ_C) over them, in
+        either mode). Weights without labels give "any" throughout."""
         interaction = self.check_interaction(interaction)
         labels = self.models.labels
-        if interaction != ANY or not labels or self.any_mode == "token":
+        among = [a for a in among or () if a in labels]
+        if interaction != ANY or not labels or (self.any_mode == "token" and not among):
             return [interaction] * n
         theta_c, _ = self._theta_c(_check_pose(pose_c))
         rng = rng if rng is not None else np.random.default_rng(0)
-        return [labels[i] for i in self.models.draw_labels(theta_c, n, rng)]
+        slots = self.models.draw_labels(theta_c, n, rng, among=among or None)
+        return [labels[i] for i in slots]
+
+    def touch_labels(self, touch) -> list[str]:
+        """The labels of these weights in which a person makes the explicit touch `touch`
+        ("C_REGION:R_REGION[,...]", `touch.labels_for_targets`); [] for a label as touch, for
+        weights without labels, or when no interaction makes that touch."""
+        from gnochi_core.copilot.touch import labels_for_targets
+
+        labels = self.models.labels
+        if not labels or (isinstance(touch, str) and touch in labels):
+            return []
+        return labels_for_targets(touch, labels)
 
     def decode_poses(self, pose_c: Pose, z, fix: bool = True, labels=None):
         """Batch decode, no diagnostics: R's world (axis_angle (n, 24, 3), transl (n, 3)).
@@ -384,14 +403,15 @@ class Copilot:
         interaction: str = ANY,
         rng=None,
     ) -> list[Reaction]:
-        labels = self.choose_labels(pose_c, len(z), interaction, rng)
-        alts = None
+        alts, among = None, None
         if touch is not None:
             if not refine:
                 raise ValueError("touch targets are made by the refine: pass refine=True")
             alts = [self.contact_targets(touch, c_role)] * len(z)
+            among = self.touch_labels(touch)
         elif refine and interaction != ANY:
             alts = [self.contact_targets(interaction, c_role)] * len(z)
+        labels = self.choose_labels(pose_c, len(z), interaction, rng, among)
         aa_r, tr = self.decode_poses(pose_c, z, fix=fix, labels=labels)
         infos = [{} for _ in range(len(z))]
         if refine:

@@ -33,6 +33,7 @@ __all__ = [
     "label_names",
     "label_targets",
     "touch_alternatives",
+    "labels_for_targets",
     "label_realization",
     "LABEL_M",
     "C_ROLES",
@@ -179,6 +180,20 @@ def touch_alternatives(spec, c_role: str = "auto") -> list[tuple[str, list[Conta
             f"labels: {', '.join(labels)}; regions: {', '.join(region_names())}"
         )
     return [("touch", parse_touch(spec))]
+
+
+def labels_for_targets(spec, labels=None) -> list[str]:
+    """The interaction labels whose declared contacts include every target of `spec`
+    (explicit targets, `parse_touch`) in one of their readings (C as person a or b,
+    mirrored or not): the interactions in which a person would make that touch.
+    labels: the labels to consider (default: all of `label_names`), order kept."""
+    wanted = {t.spec for t in parse_touch(spec)}
+    out = []
+    for label in label_names() if labels is None else labels:
+        readings = touch_alternatives(label, "auto")
+        if any(wanted <= {t.spec for t in targets} for _, targets in readings):
+            out.append(label)
+    return out
 
 
 def label_realization(

@@ -96,14 +96,24 @@ class Models:
         """The cVAE's interaction vocabulary (empty when it is not label-conditioned)."""
         return self.decoder.labels
 
-    def draw_labels(self, theta_c_6d, n: int, rng, mode: str = "classifier") -> np.ndarray:
+    def draw_labels(
+        self, theta_c_6d, n: int, rng, mode: str = "classifier", among=None
+    ) -> np.ndarray:
         """(n,) label slots for n samples of "any" to one C (theta_c_6d (23, 6)): draws from
         p(label | θ_C) with `mode` "classifier", else the "any" slot (the last); all "any"
-        (0) for weights without labels. rng: a numpy Generator."""
+        (0) for weights without labels. among: label names to draw from instead (p(label |
+        θ_C) renormalized over them, whatever the mode). rng: a numpy Generator."""
         labels = self.labels
-        if not labels or mode != "classifier":
+        if not labels or (mode != "classifier" and not among):
             return np.full(n, len(labels), dtype=np.int64)
-        p = self.decoder.label_probs(theta_c_6d)
+        p = np.asarray(self.decoder.label_probs(theta_c_6d), dtype=np.float64)
+        if among:
+            unknown = [a for a in among if a not in labels]
+            if unknown:
+                raise ValueError(f"unknown labels {unknown}; valid labels: {', '.join(labels)}")
+            mask = np.isin(np.arange(len(labels)), [labels.index(a) for a in among])
+            p = np.where(mask, p, 0.0)
+            p = p / p.sum() if p.sum() > 0 else mask / mask.sum()
         return rng.choice(len(labels), size=n, p=p).astype(np.int64)
 
     def label_input(self, slots):
