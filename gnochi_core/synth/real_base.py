@@ -68,6 +68,7 @@ from gnochi_core.synth.synthesizer import (
     _problem,
     _sample,
     _sample_rng,
+    attempt_rounds,
     check_pair_contacts,
     default_resolver,
     finish_results,
@@ -332,20 +333,8 @@ def run_synth_real(
     real = real or RealConfig()
     if resolve == "auto":
         resolve = default_resolver()
-    limit = max_attempts if max_attempts is not None else 4 * n + 8
     results = {a.name: SynthResult(a.name, int(seed), [], 0) for a in archs}
-    next_index = {a.name: 0 for a in archs}
-    while True:
-        todo = []
-        for a in archs:
-            need = n - len(results[a.name].pairs)
-            if need <= 0 or next_index[a.name] >= limit:
-                continue
-            count = min(limit - next_index[a.name], max(1, math.ceil(need * 1.25)))
-            todo += [(a, next_index[a.name] + j) for j in range(count)]
-            next_index[a.name] += count
-        if not todo:
-            break
+    for todo in attempt_rounds(archs, results, n, max_attempts):
         for b0 in range(0, len(todo), batch):
             chunk = todo[b0 : b0 + batch]
             t_start = time.perf_counter()

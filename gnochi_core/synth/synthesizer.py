@@ -399,22 +399,8 @@ def run_synth_many(
         if resolve != "auto":
             raise ValueError(f"resolve must be 'auto', None or a callable, got {resolve!r}")
         resolve = default_resolver()
-    limit = max_attempts if max_attempts is not None else 4 * n + 8
     results = {a.name: SynthResult(a.name, int(seed), [], 0) for a in archs}
-    next_index = {a.name: 0 for a in archs}
-    while True:
-        # attempts wanted this round: a quarter more than still needed, within the limit
-        todo = []
-        for a in archs:
-            r = results[a.name]
-            need = n - len(r.pairs)
-            if need <= 0 or next_index[a.name] >= limit:
-                continue
-            count = min(limit - next_index[a.name], max(1, math.ceil(need * 1.25)))
-            todo += [(a, next_index[a.name] + j) for j in range(count)]
-            next_index[a.name] += count
-        if not todo:
-            break
+    for todo in attempt_rounds(archs, results, n, max_attempts):
         for b0 in range(0, len(todo), batch):
             chunk = todo[b0 : b0 + batch]
             t0 = time.perf_counter()
@@ -434,6 +420,28 @@ def run_synth_many(
         if progress is not None:
             progress(results)
     return finish_results(prep, results, n)
+
+
+def attempt_rounds(archs, results: dict, n: int, max_attempts: int | None):
+    """The attempt schedule of a synthesis run: yields, round by round, the attempts
+    [(archetype, index), ...] to make, for each archetype still short of n accepted pairs (in
+    `results`, which the caller fills between rounds) a quarter more than it still needs,
+    within max_attempts per archetype (default 4 n + 8). Attempt indices run on per archetype
+    from round to round, so attempt k of (archetype, seed) is the same in every run."""
+    limit = max_attempts if max_attempts is not None else 4 * n + 8
+    next_index = {a.name: 0 for a in archs}
+    while True:
+        todo = []
+        for a in archs:
+            need = n - len(results[a.name].pairs)
+            if need <= 0 or next_index[a.name] >= limit:
+                continue
+            count = min(limit - next_index[a.name], max(1, math.ceil(need * 1.25)))
+            todo += [(a, next_index[a.name] + j) for j in range(count)]
+            next_index[a.name] += count
+        if not todo:
+            return
+        yield todo
 
 
 def finish_results(prep, results: dict, n: int, mode: str = "") -> dict:
