@@ -5,7 +5,7 @@ each of the hug's declared contacts truthfully (met <=> within 1 cm, measured as
 refine measures a target), the panel's candidate meets its met ones on the armatures, the
 slider decodes with the candidates' own labels, and the conditioning stays bit-identical. The
 batch refuses an unknown label before Blender loads, listing the valid ones, and records the
-label per frame. With the shipped (unlabelled) weights the menu holds Any alone."""
+label per frame. With the shipped weights (variant e) the menu holds Any and every archetype."""
 
 from __future__ import annotations
 
@@ -210,23 +210,45 @@ assert S.snapshot(cond) == before
 
 @pytest.mark.blender
 @pytest.mark.slow
-def test_shipped_weights_offer_any_alone(installed_user_dir, tmp_path):
+def test_shipped_weights_offer_every_interaction(installed_user_dir, tmp_path):
+    """The shipped weights (variant e): the menu offers Any and every archetype; a click for
+    Hug (4 samples, seed 0, the default exact refine) gives candidates decoded for hug, each
+    at exact Inter <= 1 cm³, whose report of the hug's declared contacts is truthful (met <=>
+    within 1 cm, measured on the candidate's pose); the conditioning is left bit-identical.
+    How many contacts the shipped model meets is measured in docs/results.md."""
+    from gnochi_core.copilot.touch import label_names
+
     res = run_bpy(
         SETUP
         + r"""
+from gnochi_core.copilot.touch import label_realization
 assert session.interaction == "any"
-session.samples, session.seed = 2, 0
+session.interaction, session.samples, session.seed = "hug", 4, 0
 assert bpy.ops.gnochi.generate_reaction() == {"FINISHED"}
+pose_c = sess.unpack_pose(session.pose_c_hex)
 RESULT["labels"] = [c.interaction for c in session.candidates]
-RESULT["status"] = session.status
+RESULT["inter"], RESULT["truthful"], RESULT["hug"] = [], [], []
+for c, r in zip(session.candidates, sess._state["reactions"]):
+    RESULT["inter"].append(r.info["refine_inter_cm3"])
+    pose_r = sess.unpack_pose(c.pose_hex)
+    for t in r.info["targets"]:
+        d = distance(pose_r, pose_c, t["c_region"], t["r_region"])
+        RESULT["truthful"].append(bool(t["met"]) == (d <= 0.01) and bool(t["met"] or t["reason"]))
+    vc = cp.body.forward(pose_c.axis_angle, pose_c.transl).vertices
+    vr = cp.body.forward(pose_r.axis_angle, pose_r.transl).vertices
+    RESULT["hug"].append(label_realization(vc, vr, FACES, cp.regions, "hug")["worst_m"])
 assert S.snapshot(cond) == before
 """,
         Path(installed_user_dir["user_dir"]),
         tmp_path,
     )
-    assert res["interactions"] == ["any"]
-    assert res["menu"] == [["any", "Any"]]
-    assert res["labels"] == ["any", "any"], res
+    assert default_variant(None) == "e"
+    assert res["interactions"] == ["any"] + label_names()
+    assert [m[0] for m in res["menu"]] == ["any"] + label_names()
+    assert res["labels"] == ["hug"] * 4
+    assert max(res["inter"]) <= 1.0, res
+    assert res["truthful"] and all(res["truthful"]), res
+    print(res)
 
 
 BATCH = r"""
