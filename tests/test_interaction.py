@@ -21,6 +21,7 @@ from gnochi_core.body.model import Body  # noqa: E402
 from gnochi_core.body.registry import load_body_data  # noqa: E402
 from gnochi_core.cli.main import main  # noqa: E402
 from gnochi_core.copilot.copilot import Copilot  # noqa: E402
+from gnochi_core.copilot.touch import label_names  # noqa: E402
 from gnochi_core.io.dataset_folder import load_dataset  # noqa: E402
 from gnochi_core.models.cvae import label_index, label_onehot  # noqa: E402
 from gnochi_core.models.features import label_vocabulary, pair_features  # noqa: E402
@@ -170,11 +171,11 @@ def test_unknown_interaction_lists_the_valid_ones(trained):
 
 
 def test_unlabelled_weights_know_only_any():
-    cp = Copilot.default()
-    assert cp.interactions()[0] == "any"
-    if len(cp.interactions()) == 1:
-        with pytest.raises(ValueError, match="not label-conditioned"):
-            cp.generate(_standing(), n=1, seed=0, interaction="hug")
+    cp = Copilot.from_files(variant="d")  # the shipped (d): no labels
+    assert cp.interactions() == ["any"]
+    with pytest.raises(ValueError, match="not label-conditioned"):
+        cp.generate(_standing(), n=1, seed=0, interaction="hug")
+    assert Copilot.default().interactions()[1:] == label_names()  # the shipped default: e
 
 
 def test_numpy_decoder_matches_torch(trained):
