@@ -153,13 +153,21 @@ def test_far_target_is_out_of_reach_and_nothing_moves(cp):
     assert info["refine_inter_cm3"] <= 1.0
 
 
+def _behind_case(cp):
+    """C standing; R the same pose 35 cm in front of it, facing the same way: C's shoulder
+    lies behind R (the plain refine slides R back until its back touches C's front)."""
+    pose_c = resolve_pose("standing")
+    pose_r = Pose(pose_c.axis_angle.copy(), pose_c.transl + np.array([0.0, 0.0, 0.35]))
+    return Pose(pose_c.axis_angle, pose_c.transl), pose_r
+
+
 def test_target_behind_r_is_not_reached_for(cp):
-    """standing, seed 0, reaction 1: R stands back to back with C; C's shoulder lies behind R,
-    and a reach backwards over R's head is refused (R not allowed to turn)."""
+    """R stands in front of C facing away from it: C's shoulder lies behind R, and a reach
+    backwards over R's head is refused (R not allowed to turn)."""
     from gnochi_core.collision.metrics.check import check_pair
 
     cp = Copilot(cp.body, cp.models, part_sdf=cp.part_sdf, touch_turn=False)
-    pose_c, pose_r = _decoded(cp, "standing", 0, 1)
+    pose_c, pose_r = _behind_case(cp)
     plain, _ = cp.refine(pose_c, pose_r)
     out, info = cp.refine(pose_c, pose_r, touch=[SHOULDER])
     (tg,) = info["targets"]
@@ -390,16 +398,10 @@ def test_generate_touch_flag_refines_towards_the_target(tmp_path):
 
 
 def test_target_behind_r_turns_r_to_face_it(cp):
-    """Real pose 138_12_f1, its seed, reaction 0: C's shoulder lies behind R. With turning (the
-    default) R turns about its pelvis to face C and its palm lands on the shoulder, every
+    """R in front of C facing away (`_behind_case`): C's shoulder lies behind R. With turning
+    (the default) R turns about its pelvis to face C and its palm lands on the shoulder, every
     guarantee kept; without, the target is refused as behind R and nothing moves."""
-    from gnochi_core.io.real_poses import load_real_poses
-
-    real = load_real_poses()
-    i = [n for n, _ in real].index("138_12_f1")
-    pose_c = real[i][1]
-    aa, t = cp.decode_poses(pose_c, cp.sample_latents(2, i))
-    pose_r = Pose(aa[0], t[0])
+    pose_c, pose_r = _behind_case(cp)
     out, info = cp.refine(pose_c, pose_r, touch=[SHOULDER])
     (tg,) = info["targets"]
     assert tg["met"] and info["touch_stage"] == "met"

@@ -50,12 +50,13 @@ def test_interpolate_endpoints_and_smooth(cp):
     np.testing.assert_array_equal(Copilot.interpolate(za, zb, 1.0), zb)
     norms = [np.linalg.norm(slerp(za, zb, t)) for t in np.linspace(0, 1, 9)]
     assert min(norms) >= 0.9 * min(np.linalg.norm(za), np.linalg.norm(zb))
+    label = cp.interactions()[-1]  # one label along the path ("any" for unlabelled weights)
     ts = np.linspace(0.0, 1.0, 65)
-    aa, tr = cp.decode_poses(pose, np.stack([slerp(za, zb, t) for t in ts]))
+    aa, tr = cp.decode_poses(pose, np.stack([slerp(za, zb, t) for t in ts]), labels=label)
     joints = np.stack([cp.body.forward(a, t).joints for a, t in zip(aa, tr)])
     step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max()
     assert step <= 0.05, f"a 1/64 step moved a joint by {step:.3f} m"
-    end_a, end_b = cp.decode(pose, za), cp.decode(pose, zb)
+    end_a, end_b = cp.decode(pose, za, interaction=label), cp.decode(pose, zb, interaction=label)
     # same latent, float32 networks: batch vs single decode agree to float32 round-off
     np.testing.assert_allclose(aa[0], end_a.pose.axis_angle, atol=1e-4)
     np.testing.assert_allclose(aa[-1], end_b.pose.axis_angle, atol=1e-4)

@@ -214,7 +214,8 @@ class TouchRefiner:
     def _turned(self, aa_b, t_b, alternatives, goals, met0, before, verts, G):
         """R turned about its pelvis (a yaw) to face the unmet targets, made valid and touching
         by the plain refine, then touched from there (without turning again): (aa, t, info),
-        kept only when it meets more targets than R as it stood; else None. info's moves and
+        kept only when it meets more targets than R as it stood and its root ends within
+        `max_root_m` of where R stood; else None. info's moves and
         distances before are measured from R as it stood; touch_turn_deg is the yaw."""
         aims = [self.reach.aim(g, verts)[0] for g, m in zip(goals, met0, strict=True) if not m]
         d = np.mean(aims, axis=0) - G[0, :3, 3]
@@ -228,7 +229,11 @@ class TouchRefiner:
         aa_t = np.array(aa_b, dtype=np.float64)
         aa_t[0] = _aa(rot[:1])[0]
         aa_r, t_r, _ = self.ref.run(aa_t, t_b, True)
+        if np.hypot(*(np.asarray(t_r) - t_b)[[0, 2]]) > self.max_root_m:
+            return None  # the turned R touches C only after sliding further than a step
         aa, t, info = self.touch(aa_r, t_r, alternatives, turn=False)
+        if np.hypot(*(np.asarray(t) - t_b)[[0, 2]]) > self.max_root_m:
+            return None
         met = np.array([tg["met"] for tg in info["targets"]])
         if met.sum() <= met0.sum():
             return None

@@ -82,3 +82,18 @@ def installed_user_dir(tmp_path_factory, extension_zip):
     assert res["enabled"], res
     res["user_dir"] = user
     return res
+
+
+@pytest.fixture(scope="session")
+def d_weights(tmp_path_factory):
+    """A weights folder of the shipped variant d alone (prior, cVAE b, CapFix; no labels):
+    for the tests of the add-on's mechanics (the slider, keys, undo, Rigify), whose bounds
+    were set on (d)'s decoder; variant e's slider is measured in docs/results.md."""
+    import shutil
+
+    from gnochi_core.models.loader import default_weights_dir
+
+    folder = tmp_path_factory.mktemp("d_weights")
+    for name in ("prior.npz", "cvae.npz", "capfix.npz"):
+        shutil.copy(default_weights_dir() / name, folder / name)
+    return folder

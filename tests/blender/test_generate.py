@@ -31,13 +31,16 @@ before = S.snapshot(cond)
 """
 
 
-def test_generate_slider_keyframe_undo(installed_user_dir, tmp_path):
+def test_generate_slider_keyframe_undo(installed_user_dir, tmp_path, d_weights):
     res = run_bpy(
         SETUP
         + r"""
 wm = bpy.context.window_manager
 session, settings = wm.gnochi, bpy.context.scene.gnochi
 session.samples, session.seed = 4, 3
+# The slider is tested on the decoder's latent path: with the exact refine on, its two ends
+# are the refined candidates, one refine away from the decodes next to them (docs/results.md)
+session.exact_refine = False
 assert bpy.ops.gnochi.generate_reaction.poll()
 bpy.ops.ed.undo_push(message="before generate")
 t0 = time.perf_counter()
@@ -154,6 +157,7 @@ assert S.snapshot(cond) == before, "undo did not restore the conditioning"
 """,
         Path(installed_user_dir["user_dir"]),
         tmp_path,
+        env={"GNOCHI_WEIGHTS": str(d_weights)},
     )
     print(res)
     assert res["distance_m"] < 1.5

@@ -321,10 +321,10 @@ def test_cli_batch_refuses_an_unknown_interaction_before_blender(
     check_interaction(Namespace(interaction="back_to_back"))  # a known label passes
 
 
-def test_unlabelled_weights_refuse_a_label(tmp_path):
+def test_unlabelled_weights_refuse_a_label(tmp_path, monkeypatch, d_weights):
     assert default_variant(tmp_path) == "d"  # no cvae_e.npz there
-    if default_variant() != "d":
-        pytest.skip("the test session's weights are label-conditioned")
+    monkeypatch.setenv("GNOCHI_WEIGHTS", str(d_weights))
+    assert default_variant() == "d"
     check_interaction(Namespace(interaction="any"))
     with pytest.raises(ValueError, match=r"--interaction: unknown interaction 'hug'; valid: any"):
         check_interaction(Namespace(interaction="hug"))

@@ -208,8 +208,10 @@ assert bridge.control_plan(plain) is None and bridge.reaction_status(plain) == "
 '''
 
 
-def test_rigify_reaction_on_fk_controls(installed_user_dir, tmp_path):
-    res = run_bpy(BODY, Path(installed_user_dir["user_dir"]), tmp_path)
+def test_rigify_reaction_on_fk_controls(installed_user_dir, tmp_path, d_weights):
+    res = run_bpy(
+        BODY, Path(installed_user_dir["user_dir"]), tmp_path, env={"GNOCHI_WEIGHTS": str(d_weights)}
+    )
     print(res)
     for what in ("candidate0", "candidate2", "slider", "keyed"):
         assert res[what]["def_deg"] < 2.0, res[what]
