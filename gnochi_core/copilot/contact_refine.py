@@ -120,7 +120,7 @@ class TouchRefiner:
         info["refine_inter_cm3"] = tinfo.pop("_inter", info["refine_inter_cm3"])
         info.pop("_inter", None)
         info["refine_joint_change_rad"] = joint_rotation_change(aa0, aa)
-        info["refine_root_move_m"] = float(np.hypot(*(np.asarray(t) - t0)[[0, 2]]))
+        info["refine_root_move_m"] = _root_move(t, t0)
         return aa, t, info
 
     def touch(self, aa_b, t_b, alternatives, turn: bool | None = None):
@@ -149,7 +149,7 @@ class TouchRefiner:
             same = aa is aa_b or np.array_equal(aa, aa_b)
             out["touch_joint_change_rad"] = 0.0 if same else joint_rotation_change(aa_b, aa)
             out["touch_max_joint_change_rad"] = 0.0 if same else float(_rel_angles(aa_b, aa).max())
-            out["touch_root_move_m"] = float(np.hypot(*(np.asarray(t) - t_b)[[0, 2]]))
+            out["touch_root_move_m"] = _root_move(t, t_b)
             if inter is not None:
                 out["_inter"] = float(inter)
             return aa, t, out
@@ -229,10 +229,10 @@ class TouchRefiner:
         aa_t = np.array(aa_b, dtype=np.float64)
         aa_t[0] = _aa(rot[:1])[0]
         aa_r, t_r, _ = self.ref.run(aa_t, t_b, True)
-        if np.hypot(*(np.asarray(t_r) - t_b)[[0, 2]]) > self.max_root_m:
+        if _root_move(t_r, t_b) > self.max_root_m:
             return None  # the turned R touches C only after sliding further than a step
         aa, t, info = self.touch(aa_r, t_r, alternatives, turn=False)
-        if np.hypot(*(np.asarray(t) - t_b)[[0, 2]]) > self.max_root_m:
+        if _root_move(t, t_b) > self.max_root_m:
             return None
         met = np.array([tg["met"] for tg in info["targets"]])
         if met.sum() <= met0.sum():
@@ -242,7 +242,7 @@ class TouchRefiner:
         info["touch_turn_deg"] = float(np.degrees(yaw))
         info["touch_joint_change_rad"] = joint_rotation_change(aa_b, aa)
         info["touch_max_joint_change_rad"] = float(_rel_angles(aa_b, aa).max())
-        info["touch_root_move_m"] = float(np.hypot(*(np.asarray(t) - t_b)[[0, 2]]))
+        info["touch_root_move_m"] = _root_move(t, t_b)
         return aa, t, info
 
     def _choose(self, alternatives, verts_b):
@@ -361,6 +361,11 @@ class TouchRefiner:
             if np.isfinite(e_b) and e > e_b * (1.0 + ENERGY_RISE):
                 return f"contorted: the pose prior's energy would rise from {e_b:.0f} to {e:.0f}"
         return ""
+
+
+def _root_move(t, t_ref) -> float:
+    """The horizontal distance (m) between two root translations."""
+    return float(np.hypot(*(np.asarray(t) - t_ref)[[0, 2]]))
 
 
 def _mats(aa):

@@ -111,7 +111,7 @@ class Models:
             unknown = [a for a in among if a not in labels]
             if unknown:
                 raise ValueError(f"unknown labels {unknown}; valid labels: {', '.join(labels)}")
-            mask = np.isin(np.arange(len(labels)), [labels.index(a) for a in among])
+            mask = np.array([name in among for name in labels])
             p = np.where(mask, p, 0.0)
             p = p / p.sum() if p.sum() > 0 else mask / mask.sum()
         return rng.choice(len(labels), size=n, p=p).astype(np.int64)
