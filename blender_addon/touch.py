@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gnochi_core.copilot.touch import region_faces, region_names, surface_distance
+from gnochi_core.synth.contacts import region_faces, region_names, surface_distance
 
 NONE = "NONE"
 NEAREST_PALM = "NEAREST_PALM"

@@ -17,7 +17,9 @@ STAGES = ("load", "check", "resolve")
 
 
 def per_archetype(folder: Path) -> dict:
-    """{archetype: {groups, items, kept, resolved, no_contact, intersecting, <stage> CPU s}}."""
+    """{archetype: {groups, items, kept, resolved, no_contact, intersecting, <stage> CPU s,
+    label_<base|variants>_<checked|realized>}} (label counts: stored pairs of labelled groups,
+    and those that make the label's declared contacts)."""
     man = json.loads((folder / "manifest.json").read_text())
     rows: dict = defaultdict(lambda: defaultdict(float))
     for shard in man["shards"]:
@@ -32,6 +34,9 @@ def per_archetype(folder: Path) -> dict:
             r[why] += st["rejected"][why]
         for k in STAGES:
             r[k] += st["seconds"][k]
+        for what in ("checked", "realized"):
+            for which, n in st.get(f"label_{what}", {}).items():
+                r[f"label_{which}_{what}"] += n
     return {k: dict(v) for k, v in sorted(rows.items())}
 
 
@@ -54,11 +59,16 @@ def summary_table(folder: Path) -> str:
     )
 
 
+def _share(r: dict, which: str) -> str:
+    n = r.get(f"label_{which}_checked", 0)
+    return f"{r.get(f'label_{which}_realized', 0) / n:.0%}" if n else "-"
+
+
 def archetype_table(rows: dict) -> str:
     out = [
         "| archetype | groups | items | kept | kept % | resolved | no contact | intersecting | "
-        "CPU s / item (synth, check, resolve) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---|",
+        "label realized: base, variants | CPU s / item (synth, check, resolve) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
     total: dict = defaultdict(float)
     for arch, r in list(rows.items()) + [("**all**", None)]:
@@ -70,6 +80,7 @@ def archetype_table(rows: dict) -> str:
         out.append(
             f"| {arch} | {r['groups']:.0f} | {n:.0f} | {r['kept']:.0f} | {r['kept'] / n:.0%} | "
             f"{r['resolved']:.0f} | {r['no_contact']:.0f} | {r['intersecting']:.0f} | "
+            f"{_share(r, 'base')}, {_share(r, 'variants')} | "
             + ", ".join(f"{r[k] / n:.3f}" for k in STAGES)
             + " |"
         )

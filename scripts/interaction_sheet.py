@@ -4,7 +4,7 @@ For a real CMU pose of the benchmark set (`--pose`, a name of gnochi_core/assets
 and each label (`--labels`, default the first six of the weights' vocabulary), `--samples`
 reactions are decoded for that label from label-conditioned weights (variant e), with the
 exact refine (which also makes the label's declared contacts) unless `--no-refine`. Each tile
-names the label, whether the label is realized (`copilot.touch.label_realization`: every
+names the label, whether the label is realized (`synth.contacts.label_realization`: every
 declared contact within 2 cm) before and after the refine, and the exact-lattice Inter.
 
     .venv/bin/python scripts/interaction_sheet.py --weights runs/default --pose 13_05_f3 \\
@@ -33,11 +33,11 @@ def main() -> None:
 
     from gnochi_core.body.regions import body_regions
     from gnochi_core.copilot.copilot import Copilot
-    from gnochi_core.copilot.touch import label_realization
     from gnochi_core.io.real_poses import load_real_poses
     from gnochi_core.render import GREEN, PURPLE
     from gnochi_core.render.grid import render_grid
     from gnochi_core.render.png import write_png
+    from gnochi_core.synth.contacts import label_realization
 
     cp = Copilot.from_files(weights=a.weights)
     labels = cp.interactions()[1:]

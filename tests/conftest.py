@@ -126,3 +126,33 @@ def _restore_torch_threads():
     yield
     if _torch is not None and _torch.get_num_threads() != _TORCH_THREADS:
         _torch.set_num_threads(_TORCH_THREADS)
+
+
+@pytest.fixture(scope="session")
+def labelled_weights(tmp_path_factory) -> dict:
+    """A tiny variant e trained on the toy set's two labels (`make_toy_dataset(labelled=True)`:
+    B in front of A for hug, behind A for back_to_back): {"data": the data set, "w": a weights
+    folder with prior.npz, cvae_e.npz and capfix_e.npz}. The step counts decide the training;
+    the time budget is set far above them, so a loaded machine trains the same weights."""
+    pytest.importorskip("torch")
+    import io
+    from contextlib import redirect_stderr, redirect_stdout
+
+    from gnochi_core.cli.main import main
+    from gnochi_core.models.toydata import make_toy_dataset
+
+    root = tmp_path_factory.mktemp("labelled")
+    data = make_toy_dataset(root / "data", groups=12, variants=4, seed=3, labelled=True)
+    w = root / "w"
+    common = ["--data", str(data), "--out", str(w), "--preset", "tiny", "--json"]
+    common += ["--max-minutes", "30"]
+    for argv in (
+        ("train", "prior", *common, "--max-steps", "30"),
+        ("train", "cvae", *common, "--variant", "e", "--max-steps", "600", "--kl-weight", "0.01"),
+        ("train", "capfix", *common, "--variant", "e", "--max-steps", "20"),
+    ):
+        out, err = io.StringIO(), io.StringIO()
+        with redirect_stdout(out), redirect_stderr(err):
+            rc = main(list(argv))
+        assert rc == 0, err.getvalue()
+    return {"data": data, "w": w}

@@ -11,7 +11,9 @@ import pytest
 from gnochi_core.body.balance import balance, convex_hull_2d, outside_distance, solid_centroid
 from gnochi_core.body.joint_limits import limit_violation
 from gnochi_core.copilot.copilot import Copilot
-from gnochi_core.copilot.touch import (
+from gnochi_core.io.examples import resolve_pose
+from gnochi_core.pose import Pose
+from gnochi_core.synth.contacts import (
     ContactTarget,
     label_targets,
     parse_touch,
@@ -20,8 +22,6 @@ from gnochi_core.copilot.touch import (
     surface_distance_reference,
     touch_alternatives,
 )
-from gnochi_core.io.examples import resolve_pose
-from gnochi_core.pose import Pose
 
 SHOULDER = ("left_shoulder_top", "right_palm")
 

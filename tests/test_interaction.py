@@ -21,7 +21,6 @@ from gnochi_core.body.model import Body  # noqa: E402
 from gnochi_core.body.registry import load_body_data  # noqa: E402
 from gnochi_core.cli.main import main  # noqa: E402
 from gnochi_core.copilot.copilot import Copilot  # noqa: E402
-from gnochi_core.copilot.touch import label_names  # noqa: E402
 from gnochi_core.io.dataset_folder import load_dataset  # noqa: E402
 from gnochi_core.models.cvae import label_index, label_onehot  # noqa: E402
 from gnochi_core.models.features import label_vocabulary, pair_features  # noqa: E402
@@ -29,6 +28,7 @@ from gnochi_core.models.loader import load_models  # noqa: E402
 from gnochi_core.models.toydata import make_toy_dataset  # noqa: E402
 from gnochi_core.models.weights_io import load_weights  # noqa: E402
 from gnochi_core.pose import Pose  # noqa: E402
+from gnochi_core.synth.contacts import label_names  # noqa: E402
 
 
 def gnochi(*argv) -> tuple[int, str, str]:
@@ -39,19 +39,8 @@ def gnochi(*argv) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    root = tmp_path_factory.mktemp("labels")
-    data = make_toy_dataset(root / "data", groups=12, variants=4, seed=3, labelled=True)
-    w = root / "w"
-    common = ["--data", str(data), "--out", str(w), "--preset", "tiny", "--json"]
-    for argv in (
-        ("train", "prior", *common, "--max-steps", "30"),
-        ("train", "cvae", *common, "--variant", "e", "--max-steps", "600", "--kl-weight", "0.01"),
-        ("train", "capfix", *common, "--variant", "e", "--max-steps", "20"),
-    ):
-        rc, out, err = gnochi(*argv)
-        assert rc == 0, err
-    return {"data": data, "w": w}
+def trained(labelled_weights):
+    return labelled_weights
 
 
 def _standing() -> Pose:

@@ -8,7 +8,7 @@ import pytest
 from gnochi_core.body.model import Body
 from gnochi_core.body.regions import body_regions
 from gnochi_core.body.registry import load_body_data
-from gnochi_core.copilot.touch import (
+from gnochi_core.synth.contacts import (
     LABEL_M,
     label_realization,
     label_targets,
@@ -65,7 +65,7 @@ def test_unknown_label_lists_the_valid_ones(pair):
 def test_labels_for_a_touch_are_those_that_make_it():
     """A palm on a shoulder is made in the shoulder interactions (with C as either person,
     mirrored or not), never in a handshake; a touch no interaction makes gives none."""
-    from gnochi_core.copilot.touch import labels_for_targets
+    from gnochi_core.synth.contacts import labels_for_targets
 
     shoulder = labels_for_targets("left_shoulder_top:right_palm")
     assert "hand_on_shoulder" in shoulder and "hands_on_shoulders" in shoulder

@@ -137,3 +137,20 @@ def test_tiny_build_with_real_groups(tmp_path):
     assert pa["a_moved_deg"] == 0.0  # back to back needs no arm of A
     ds = load_dataset(tmp_path / "D")
     assert len(ds) >= 1
+    # each stored pair's label flag is the label check of its stored poses
+    from gnochi_core.dataset.label_hold import label_realized
+    from gnochi_core.dataset.shard import worker_body
+
+    body = worker_body("open")
+    flags = [
+        label_realized(
+            body,
+            Pose(ds["a_axis_angle"][i], ds["a_transl"][i]),
+            Pose(ds["b_axis_angle"][i], ds["b_transl"][i]),
+            "back_to_back",
+        )["realized"]
+        for i in range(len(ds))
+    ]
+    assert ds["label_realized"].tolist() == flags
+    base = ds["variant"] == 0
+    assert pa["label_realized"]["base"] == pytest.approx(np.mean(np.array(flags)[base]))

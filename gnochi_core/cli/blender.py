@@ -160,7 +160,7 @@ def check_touch(args) -> None:
     """A bad --touch, or --touch with --no-refine, fails before Blender loads anything."""
     if getattr(args, "touch", None) is None:
         return
-    from gnochi_core.copilot.touch import label_names, parse_touch
+    from gnochi_core.synth.contacts import label_names, parse_touch
 
     if args.touch not in label_names():
         try:

@@ -324,7 +324,7 @@ def check_outputs(args, inputs) -> None:
 
 
 class LabelRealizer:
-    """realize(verts_c, verts_r, label) -> `copilot.touch.label_realization`'s dict, on the
+    """realize(verts_c, verts_r, label) -> `synth.contacts.label_realization`'s dict, on the
     body's faces and regions (the CLI hands it to `models.label_eval`)."""
 
     def __init__(self, body):
@@ -334,7 +334,7 @@ class LabelRealizer:
         self.regions = body_regions(body.data)
 
     def __call__(self, verts_c, verts_r, label):
-        from gnochi_core.copilot.touch import label_realization
+        from gnochi_core.synth.contacts import label_realization
 
         return label_realization(verts_c, verts_r, self.faces, self.regions, label)
 

@@ -211,7 +211,7 @@ def _write_reactions(cp, pose_c, reactions, args, out: Path) -> tuple[list[dict]
 
 def run(args) -> dict:
     if args.touch is not None:
-        from gnochi_core.copilot.touch import label_names, parse_touch
+        from gnochi_core.synth.contacts import label_names, parse_touch
 
         if args.touch not in label_names():
             parse_touch(args.touch)  # a bad region fails here, before anything is loaded

@@ -284,7 +284,7 @@ class Copilot:
         """The labels of these weights in which a person makes the explicit touch `touch`
         ("C_REGION:R_REGION[,...]", `touch.labels_for_targets`); [] for a label as touch, for
         weights without labels, or when no interaction makes that touch."""
-        from gnochi_core.copilot.touch import labels_for_targets
+        from gnochi_core.synth.contacts import labels_for_targets
 
         labels = self.models.labels
         if not labels or (isinstance(touch, str) and touch in labels):
@@ -375,7 +375,7 @@ class Copilot:
         pairs), up to four for an interaction label (C as person a or b, mirrored or not);
         the refine realizes the reading whose targets lie nearest. ValueError names the valid
         regions and labels."""
-        from gnochi_core.copilot.touch import touch_alternatives
+        from gnochi_core.synth.contacts import touch_alternatives
 
         return touch_alternatives(touch, c_role)
 

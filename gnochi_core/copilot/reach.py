@@ -43,7 +43,7 @@ from gnochi_core.collision.resolver.kinematics import (
     point_jacobians,
     vertex_arms,
 )
-from gnochi_core.copilot.touch import region_faces, surface_distance
+from gnochi_core.synth.contacts import region_faces, surface_distance
 
 __all__ = [
     "CLEARANCE_M",

@@ -452,10 +452,13 @@ def augment_item(
     stages: Stages,
     filt: FilterConfig = FilterConfig(),  # noqa: B008
     before: dict | None = None,
+    hold: np.ndarray | None = None,
 ) -> ItemResult:
     """Noise (skipped when rng is None: the base pair itself), projection, resolve, filter.
 
     before: the screen (or check) of (a, b) when the caller has it already (only with rng None).
+    hold: (2, 24) bool, the joints of a and of b that get no noise (`label_hold.contact_hold`);
+    the noise is drawn for every joint either way, so holding changes no other joint's draw.
     `ItemResult.seconds` holds the CPU time of each stage ("perturb", "check", "resolve"):
     what a free core takes, whatever else runs on the machine."""
     if before is not None and rng is not None:
@@ -464,7 +467,10 @@ def augment_item(
     t = time.process_time()
     if rng is not None:
         base = np.stack([a.axis_angle, b.axis_angle])
-        noisy = apply_noise(base, noise_axis_angle(rng, table, (2,)))
+        noise = noise_axis_angle(rng, table, (2,))
+        if hold is not None:
+            noise = np.where(np.asarray(hold, bool)[..., None], 0.0, noise)
+        noisy = apply_noise(base, noise)
         try:
             if stages.project is not None:
                 noisy = np.stack([_project(stages.project, p, q) for p, q in zip(noisy, base)])

@@ -132,6 +132,7 @@ def build_dataset(
         stages=stages or default_stages(cfg),
         sources={**SOURCES, **(sources or {})},
         base_max_distance_m=cfg.base_max_distance_m,
+        hold_contacts=cfg.hold_contacts,
     )
     out.mkdir(parents=True, exist_ok=True)
     _check_folder(out, plan, overwrite)
@@ -264,6 +265,9 @@ def summarize(plan: Plan, records: dict) -> dict:
             d["base_pairs"] += st["base_pairs"]
             d["attempted"] += st["attempted"]
             d["pairs"] += st["kept"]
+            if g["source"] == "synth":  # labelled: how many stored pairs make their contacts
+                for k in ("label_checked", "label_realized"):
+                    _merge(d.setdefault(k, {}), st.get(k, {"base": 0, "variants": 0}))
         if g["params"].get("real"):  # real-pose synth groups: A's captured frame, how far moved
             moved = st.get("a_moved_deg", {"n": 0, "sum": 0.0})
             for d in (ps, pa):
@@ -277,6 +281,11 @@ def summarize(plan: Plan, records: dict) -> dict:
         for pa in ps["per_archetype"].values():
             pa["groups"] = len(pa["groups"])
         for d in (ps, *ps["per_archetype"].values()):
+            if "label_checked" in d:  # the share of stored pairs that realize their label
+                c, r = d.pop("label_checked"), d.pop("label_realized")
+                d["label_realized"] = {
+                    k: (r[k] / c[k] if c[k] else None) for k in ("base", "variants")
+                }
             if "a_moved_deg" in d:  # the mean over real-mode base pairs
                 d["a_moved_deg"] = _mean(d["a_moved_deg"]) if d["a_moved_deg"]["n"] else None
     checked = total["inter_after_cm3"]["n"]

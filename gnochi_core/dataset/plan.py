@@ -61,7 +61,7 @@ __all__ = [
 ]
 
 #: Bump when the meaning of a shard changes (augmentation, filter, item order, RNG use).
-PIPELINE_VERSION = 1
+PIPELINE_VERSION = 2
 SOURCE_KEYS = ("synth", "bvh", "hi4d")
 
 
@@ -78,6 +78,7 @@ class WorkerSpec:
     stages: Stages
     sources: dict
     base_max_distance_m: float | None = CONTACT_M
+    hold_contacts: bool = False
 
 
 @dataclass

@@ -53,6 +53,10 @@ class BuildConfig:
     include_base: bool = True  # store the (resolved) base pair too, as variant 0 (paper 3.3)
     noise_scale: float = 1.0  # multiplies every alpha_M of the noise table
     noise_table: str | None = None  # a gnochi-augment-noise/1 file; None = the shipped table
+    # a labelled (synthesized) pair's variants get no noise on the joints that carry its
+    # declared contacts (`label_hold.contact_hold`), so they keep the interaction, not just
+    # some contact
+    hold_contacts: bool = True
     projection: str = "auto"  # "prior" | "limits" | "none" | "auto" (prior once weights exist)
     resolver: str = "penalty"
     resolver_options: dict = field(default_factory=dict)  # ResolverConfig overrides

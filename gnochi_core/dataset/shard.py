@@ -22,6 +22,7 @@ import zlib
 import numpy as np
 
 from gnochi_core.dataset.augment import REJECT_REASONS, augment_item, is_apart, item_rng
+from gnochi_core.dataset.label_hold import contact_hold, label_realized
 from gnochi_core.dataset.plan import WorkerSpec
 from gnochi_core.io.dataset_folder import SHARD_KEYS
 
@@ -71,6 +72,10 @@ def new_stats() -> dict:
         "inter_after_cm3": acc(),
         "inter_kept_cm3": acc(),
         "a_moved_deg": acc(),  # real-mode synth base pairs: how far A moved from its frame
+        # stored pairs of labelled groups, and those that make the label's declared contacts
+        # (variant 0: base pairs)
+        "label_checked": {"base": 0, "variants": 0},
+        "label_realized": {"base": 0, "variants": 0},
         "seconds": {"load": 0.0, "perturb": 0.0, "check": 0.0, "resolve": 0.0},
     }
 
@@ -100,6 +105,7 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
     if report is not None and stats["base_missing"]:
         report(stats["base_missing"] * (spec.variants + 1 - first))
     gkey = zlib.crc32(group["name"].encode())
+    label = group.get("archetype") if group.get("source") == "synth" else None
     rows = {k: [] for k in SHARD_KEYS}
     for i, (a, b, *info) in enumerate(base):
         stats["base_pairs"] += 1
@@ -113,6 +119,9 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
             if report is not None:
                 report(spec.variants + 1 - first)
             continue
+        hold = None
+        if label is not None and spec.hold_contacts:
+            hold = contact_hold(body, a, b, label)[0]
         for v in range(first, spec.variants + 1):
             rng = None if v == 0 else item_rng(spec.seed, gkey, start + i, v)
             res = augment_item(
@@ -124,6 +133,7 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
                 spec.stages,
                 spec.filter,
                 before=base_check if v == 0 else None,
+                hold=hold,
             )
             stats["attempted"] += 1
             for k, s in res.seconds.items():
@@ -136,6 +146,12 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
                 stats["resolved"] += res.resolved
                 stats["contact"] += res.contact
                 if res.kept:
+                    realized = True
+                    if label is not None:
+                        realized = bool(label_realized(body, res.a, res.b, label)["realized"])
+                        which = "base" if v == 0 else "variants"
+                        stats["label_checked"][which] += 1
+                        stats["label_realized"][which] += realized
                     stats["kept"] += 1
                     _acc(stats["inter_kept_cm3"], res.inter_after)
                     for k, val in (
@@ -147,6 +163,7 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
                         ("variant", v),
                         ("inter_cm3", res.inter_after),
                         ("min_distance_m", res.min_distance_m),
+                        ("label_realized", realized),
                     ):
                         rows[k].append(val)
                 else:
@@ -160,4 +177,5 @@ def build_shard(spec: WorkerSpec, group: dict, start: int, stop: int, report=Non
     }
     for k in ("group", "variant"):
         arrays[k] = arrays[k].astype(np.int32)
+    arrays["label_realized"] = arrays["label_realized"].astype(bool)
     return arrays, stats

@@ -44,7 +44,12 @@ SHARD_KEYS = (
     "variant",
     "inter_cm3",
     "min_distance_m",
+    "label_realized",
 )
+_DTYPES = {"group": np.int32, "variant": np.int32, "label_realized": bool}
+#: Keys a shard may lack (older shards, hand-made ones): the value they read as.
+#: label_realized: the pair makes its group label's declared contacts (True for "any" groups).
+_DEFAULTS = {"label_realized": True}
 _SHAPES = {
     "a_axis_angle": (24, 3),
     "a_transl": (3,),
@@ -54,6 +59,7 @@ _SHAPES = {
     "variant": (),
     "inter_cm3": (),
     "min_distance_m": (),
+    "label_realized": (),
 }
 
 
@@ -75,16 +81,23 @@ def write_shard(path: str | Path, arrays: dict) -> dict:
     n = None
     clean = {}
     for k in SHARD_KEYS:
-        if k not in arrays:
+        if k not in arrays and k not in _DEFAULTS:
             raise ValueError(f"shard {path.name}: missing array {k!r}")
-        a = np.asarray(arrays[k])
+        a = np.asarray(arrays[k]) if k in arrays else None
+        if a is None:
+            a = np.full(len(np.asarray(arrays[SHARD_KEYS[0]])), _DEFAULTS[k])
         if n is None:
             n = a.shape[0]
         if a.shape != (n,) + _SHAPES[k]:
             raise ValueError(f"shard {path.name}: {k} must be {(n,) + _SHAPES[k]}, got {a.shape}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ValueError(f"shard {path.name}: {k} contains NaN or inf")
-        clean[k] = a.astype(np.int32) if k in ("group", "variant") else a.astype(np.float64)
+        if k == "label_realized":
+            if a.dtype != bool:
+                raise ValueError(f"shard {path.name}: {k} must be bool, got {a.dtype}")
+            clean[k] = a
+        else:
+            clean[k] = a.astype(np.int32) if k in ("group", "variant") else a.astype(np.float64)
     atomic_write_npz(path, **clean)
     return {"file": path.name, "pairs": int(n), "sha256": file_sha256(path)}
 
@@ -205,13 +218,15 @@ def load_dataset(
         if verify and file_sha256(path) != entry["sha256"]:
             raise ValueError(f"{path}: checksum mismatch; the shard is corrupt, rebuild it")
         z = read_npz(path, "dataset shard", _SHARD_FIX, keys=SHARD_KEYS)
-        missing = [k for k in SHARD_KEYS if k not in z]
+        missing = [k for k in SHARD_KEYS if k not in z and k not in _DEFAULTS]
         if missing:
             raise ValueError(f"{path}: the shard lacks {missing}; {_SHARD_FIX}")
+        n = len(z[SHARD_KEYS[0]])
         for k in SHARD_KEYS:
-            parts[k].append(z[k])
+            parts[k].append(z[k] if k in z else np.full(n, _DEFAULTS[k]))
     arrays = {
-        k: (np.concatenate(v) if v else np.zeros((0,) + _SHAPES[k])) for k, v in parts.items()
+        k: (np.concatenate(v) if v else np.zeros((0,) + _SHAPES[k], _DTYPES.get(k, np.float64)))
+        for k, v in parts.items()
     }
     if split is not None:
         splits = np.array([m["groups"][g]["split"] for g in names])

@@ -89,10 +89,13 @@ def pair_features(
     labels: tuple[str, ...] = (),
 ) -> PairFeatures:
     """Features of every pair of a `io.dataset_folder.Dataset` (optionally base pairs only);
-    `labels`: the vocabulary `PairFeatures.label` indexes (labels outside it read "any")."""
+    `labels`: the vocabulary `PairFeatures.label` indexes (labels outside it read "any").
+    A pair's label is its group's, or "any" where the pair does not make that label's
+    declared contacts (the shard's ``label_realized``)."""
     a_aa, a_t = ds["a_axis_angle"], ds["a_transl"]
     b_aa, b_t = ds["b_axis_angle"], ds["b_transl"]
     variant, group = ds["variant"], ds["group"]
+    realized = np.asarray(ds["label_realized"], bool)
     slot = {name: i for i, name in enumerate(labels)}
     per_group = np.array(
         [slot.get(n, len(labels)) for n in group_labels(ds.manifest, ds.group_names)],
@@ -101,8 +104,8 @@ def pair_features(
     idx = np.arange(len(ds))
     if variant0_only:
         keep = variant == 0
-        a_aa, a_t, b_aa, b_t, variant, group, idx = (
-            x[keep] for x in (a_aa, a_t, b_aa, b_t, variant, group, idx)
+        a_aa, a_t, b_aa, b_t, variant, group, idx, realized = (
+            x[keep] for x in (a_aa, a_t, b_aa, b_t, variant, group, idx, realized)
         )
     roles = [(a_aa, a_t, b_aa, b_t)]
     if both_roles:
@@ -121,6 +124,7 @@ def pair_features(
     cat = [np.concatenate([p[i] for p in parts]).astype(np.float32) for i in range(4)]
     k = len(roles)
     label = per_group[group] if len(per_group) else np.zeros(len(group), np.int64)
+    label = np.where(realized, label, len(labels))
     return PairFeatures(
         cat[0],
         cat[1],

@@ -5,7 +5,7 @@ within 2 cm, before any refine.
 For each label, `poses` conditioning poses (evenly spaced over the OOD set) get `samples`
 reactions each, the same latents for every label (seeded by `seed`), through CapFix when the
 weights have one. `realize(verts_c, verts_r, label) -> {"realized", "worst_m", ...}` measures one
-reaction (`copilot.touch.label_realization`, injected by the CLI: this layer does not import
+reaction (`synth.contacts.label_realization`, injected by the CLI: this layer does not import
 the copilot).
 """
 

@@ -33,23 +33,9 @@ def _gnochi(*argv) -> tuple[int, str, str]:
 
 
 @pytest.fixture(scope="module")
-def labelled_weights(tmp_path_factory):
-    """A weights folder with a tiny variant e (cvae_e.npz + capfix_e.npz) and a prior."""
-    pytest.importorskip("torch")
-    from gnochi_core.models.toydata import make_toy_dataset
-
-    root = tmp_path_factory.mktemp("labelled")
-    data = make_toy_dataset(root / "data", groups=12, variants=4, seed=3, labelled=True)
-    w = root / "w"
-    common = ["--data", str(data), "--out", str(w), "--preset", "tiny", "--json"]
-    for argv in (
-        ("train", "prior", *common, "--max-steps", "30"),
-        ("train", "cvae", *common, "--variant", "e", "--max-steps", "600", "--kl-weight", "0.01"),
-        ("train", "capfix", *common, "--variant", "e", "--max-steps", "20"),
-    ):
-        rc, _, err = _gnochi(*argv)
-        assert rc == 0, err
-    return w
+def weights_e(labelled_weights):
+    """The conftest's tiny variant e (hug, back_to_back): its weights folder."""
+    return labelled_weights["w"]
 
 
 SETUP = r"""
@@ -57,19 +43,11 @@ import time
 import numpy as np
 import _scene as S
 from gnochi_core.copilot.copilot import slerp
-from gnochi_core.copilot.touch import region_faces, surface_distance, touch_alternatives
+from gnochi_core.synth.contacts import touch_alternatives
 
 bridge = S.reset()
 sess = importlib.import_module(ADDON + ".session")
-cond = S.build_rig("Mixamo", "mixamo", fbx_style=True, location=(0.3, -0.2, 0.0))
-P = "mixamorig:"
-S.pose_rig(cond, {
-    P + "LeftArm": ((0, 0, 1), -0.9), P + "RightArm": ((0, 0, 1), 0.7),
-    P + "LeftForeArm": ((1, 0, 0), 0.6), P + "Spine1": ((1, 0, 0), 0.15),
-}, key_frames=(1, 10))
-bpy.context.scene.frame_set(5)
-bpy.context.view_layer.objects.active = cond
-cond.select_set(True)
+cond = S.posed_mixamo(turn_hips=False)
 before = S.snapshot(cond)
 wm = bpy.context.window_manager
 session, settings = wm.gnochi, bpy.context.scene.gnochi
@@ -91,19 +69,13 @@ RESULT["interactions"] = cp.interactions()
 
 
 def distance(pose_r, pose_c, c_region, r_region):
-    # as the touch refine measures a target: R's region vertices to C's region surface
-    reg = cp.regions
-    vc = cp.body.forward(pose_c.axis_angle, pose_c.transl).vertices
-    vr = cp.body.forward(pose_r.axis_angle, pose_r.transl).vertices
-    return float(surface_distance(vr[reg[r_region]], vc[FACES[region_faces(FACES, reg[c_region])]]))
+    return S.region_distance(cp, pose_r, pose_c, c_region, r_region)
 """
 
 
 @pytest.mark.blender
 @pytest.mark.slow
-def test_interaction_menu_generates_labelled_candidates(
-    installed_user_dir, tmp_path, labelled_weights
-):
+def test_interaction_menu_generates_labelled_candidates(installed_user_dir, tmp_path, weights_e):
     res = run_bpy(
         SETUP
         + r"""
@@ -201,7 +173,7 @@ assert S.snapshot(cond) == before
 """,
         Path(installed_user_dir["user_dir"]),
         tmp_path,
-        env={"GNOCHI_WEIGHTS": str(labelled_weights)},
+        env={"GNOCHI_WEIGHTS": str(weights_e)},
     )
     assert res["interactions"] == LABELS
     assert res["menu"] == [["any", "Any"], ["hug", "Hug"], ["back_to_back", "Back to back"]]
@@ -216,12 +188,12 @@ def test_shipped_weights_offer_every_interaction(installed_user_dir, tmp_path):
     at exact Inter <= 1 cm³, whose report of the hug's declared contacts is truthful (met <=>
     within 1 cm, measured on the candidate's pose); the conditioning is left bit-identical.
     How many contacts the shipped model meets is measured in docs/results.md."""
-    from gnochi_core.copilot.touch import label_names
+    from gnochi_core.synth.contacts import label_names
 
     res = run_bpy(
         SETUP
         + r"""
-from gnochi_core.copilot.touch import label_realization
+from gnochi_core.synth.contacts import label_realization
 assert session.interaction == "any"
 session.interaction, session.samples, session.seed = "hug", 4, 0
 assert bpy.ops.gnochi.generate_reaction() == {"FINISHED"}
@@ -280,13 +252,13 @@ for name, extra in (("hug", ["--interaction", "hug"]), ("tango", ["--interaction
 
 @pytest.mark.blender
 @pytest.mark.slow
-def test_batch_interaction(installed_user_dir, tmp_path, labelled_weights):
+def test_batch_interaction(installed_user_dir, tmp_path, weights_e):
     res = run_bpy(
         BATCH,
         Path(installed_user_dir["user_dir"]),
         tmp_path,
         enable=False,
-        env={"SHOT": str(tmp_path / "shot.blend"), "GNOCHI_WEIGHTS": str(labelled_weights)},
+        env={"SHOT": str(tmp_path / "shot.blend"), "GNOCHI_WEIGHTS": str(weights_e)},
     )
     hug, anyr = res["hug"]["summary"], res["any"]["summary"]
     assert res["hug"]["code"] == 0 and res["any"]["code"] == 0, res
@@ -304,12 +276,10 @@ def test_batch_interaction(installed_user_dir, tmp_path, labelled_weights):
     print({k: v["summary"] and v["summary"]["seconds"] for k, v in res.items()})
 
 
-def test_cli_batch_refuses_an_unknown_interaction_before_blender(
-    tmp_path, monkeypatch, labelled_weights
-):
+def test_cli_batch_refuses_an_unknown_interaction_before_blender(tmp_path, monkeypatch, weights_e):
     blend = tmp_path / "shot.blend"
     blend.write_bytes(b"BLENDER-v500" + bytes(64))  # a .blend header: checked, never opened
-    monkeypatch.setenv("GNOCHI_WEIGHTS", str(labelled_weights))
+    monkeypatch.setenv("GNOCHI_WEIGHTS", str(weights_e))
     assert default_variant() == "e"
     argv = ["blender", "batch", "--blend", str(blend), "--conditioning", "C", "--frames", "1"]
     argv += ["--out", str(tmp_path / "g.blend"), "--interaction", "tango"]

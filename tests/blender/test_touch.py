@@ -16,32 +16,15 @@ SETUP = r"""
 import time
 import numpy as np
 import _scene as S
-from gnochi_core.copilot.touch import region_faces, surface_distance
-
 bridge = S.reset()
 sess = importlib.import_module(ADDON + ".session")
-cond = S.build_rig("Mixamo", "mixamo", fbx_style=True, location=(0.3, -0.2, 0.0))
-P = "mixamorig:"
-S.pose_rig(cond, {
-    P + "LeftArm": ((0, 0, 1), -0.9), P + "RightArm": ((0, 0, 1), 0.7),
-    P + "LeftForeArm": ((1, 0, 0), 0.6), P + "Spine1": ((1, 0, 0), 0.15),
-    P + "Hips": ((0, 1, 0), 0.3),
-}, key_frames=(1, 10))
-bpy.context.scene.frame_set(5)
-bpy.context.view_layer.objects.active = cond
-cond.select_set(True)
+cond = S.posed_mixamo()
 before = S.snapshot(cond)
 cp = bridge.copilot()
-FACES = np.asarray(cp.body.faces)
 
 
 def target_distance(pose_r, pose_c, target):
-    # as the touch refine measures a target: R's region vertices to C's region surface
-    c_region, r_region = target.split(":")
-    reg = cp.regions
-    vc = cp.body.forward(pose_c.axis_angle, pose_c.transl).vertices
-    vr = cp.body.forward(pose_r.axis_angle, pose_r.transl).vertices
-    return surface_distance(vr[reg[r_region]], vc[FACES[region_faces(FACES, reg[c_region])]])
+    return S.region_distance(cp, pose_r, pose_c, *target.split(":"))
 """
 
 
