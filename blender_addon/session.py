@@ -21,6 +21,7 @@ import time
 import bpy
 import numpy as np
 
+from gnochi_core.copilot.carry import carry_corrections, refine_correction
 from gnochi_core.pose import Pose
 
 from . import bridge, touch
@@ -198,7 +199,9 @@ def on_candidate_changed(session, context) -> None:
 def on_blend_changed(session, context) -> None:
     """The latent slider: t = 0 / 1 show candidates A / B exactly (their stored poses, refined
     or not); in between, the Copilot decodes the slerp of their z with the nearer candidate's
-    label (`blend_label`; no exact refine: live)."""
+    label (`blend_label`; no exact refine: live), and each candidate's refine change (its
+    stored pose against its own plain decode) is carried along, weighted by t
+    (`copilot.carry`), so the slider does not snap onto a refined candidate at its ends."""
     if not _ready(session, context):
         return
     n = len(session.candidates)
@@ -210,18 +213,25 @@ def on_blend_changed(session, context) -> None:
             return
         a, b = session.candidates[ia], session.candidates[ib]
         cp = bridge.copilot()
-        z = cp.interpolate(unpack(a.z_hex, (-1,)), unpack(b.z_hex, (-1,)), t)
+        z_a, z_b = unpack(a.z_hex, (-1,)), unpack(b.z_hex, (-1,))
+        z = cp.interpolate(z_a, z_b, t)
         fix, label = bool(session.fix_collisions), blend_label(a, b, t)
-        aa, transl = cp.decode_poses(  # the fast path
-            unpack_pose(session.pose_c_hex), z, fix=fix, labels=label
+        aa, transl = cp.decode_poses(  # the fast path: the live latent and both ends, plain
+            unpack_pose(session.pose_c_hex),
+            np.stack([z, z_a, z_b]),
+            fix=fix,
+            labels=[label, a.interaction, b.interaction],
         )
-        bridge.write_pose(
-            context.scene.gnochi.reaction, Pose(aa[0], transl[0]), ground_scale=session.ground_scale
-        )
+        corr = []
+        for k, c in ((1, a), (2, b)):
+            stored = unpack_pose(c.pose_hex)
+            corr.append(refine_correction(aa[k], transl[k], stored.axis_angle, stored.transl))
+        pose = Pose(*carry_corrections(aa[0], transl[0], corr[0], corr[1], t))
+        bridge.write_pose(context.scene.gnochi.reaction, pose, ground_scale=session.ground_scale)
     except (ValueError, FileNotFoundError) as e:
         session.status = str(e)
         return
-    _state["shown"] = ("live", (z, fix, label))
+    _state["shown"] = ("live", pose)
     _set_readout(session, f"{a.index} -> {b.index}, t = {t:.3f}", None)
     session.shown_touch = "not refined between candidates" if a.touch_target else ""
     _schedule()
@@ -241,9 +251,9 @@ def measure_shown(context) -> bool:
             return False
         _set_readout(session, session.shown, _candidate_readout(session, what))
     else:
-        z, fix, label = what
-        r = bridge.copilot().decode(unpack_pose(session.pose_c_hex), z, fix=fix, interaction=label)
-        _set_readout(session, session.shown, r.diagnostics())
+        _set_readout(
+            session, session.shown, bridge.copilot().measure(unpack_pose(session.pose_c_hex), what)
+        )
     return True
 
 

@@ -331,3 +331,35 @@ def bone_world_head(obj, name: str) -> np.ndarray:
     bpy.context.view_layer.update()
     pb = obj.pose.bones[name]
     return np.array(obj.matrix_world @ pb.head)
+
+
+def posed_mixamo(turn_hips: bool = True):
+    """The add-on tests' conditioning: a Mixamo rig (FBX-style) at (0.3, -0.2, 0), arms and
+    spine posed (and the hips turned) and keyed at frames 1 and 10, the scene at frame 5, the
+    rig active and selected. Returns the rig."""
+    cond = build_rig("Mixamo", "mixamo", fbx_style=True, location=(0.3, -0.2, 0.0))
+    p = "mixamorig:"
+    angles = {
+        p + "LeftArm": ((0, 0, 1), -0.9),
+        p + "RightArm": ((0, 0, 1), 0.7),
+        p + "LeftForeArm": ((1, 0, 0), 0.6),
+        p + "Spine1": ((1, 0, 0), 0.15),
+    }
+    if turn_hips:
+        angles[p + "Hips"] = ((0, 1, 0), 0.3)
+    pose_rig(cond, angles, key_frames=(1, 10))
+    bpy.context.scene.frame_set(5)
+    bpy.context.view_layer.objects.active = cond
+    cond.select_set(True)
+    return cond
+
+
+def region_distance(cp, pose_r, pose_c, c_region: str, r_region: str) -> float:
+    """A touch target's distance (m) as the touch refine measures it: R's region vertices to
+    the surface of C's region. cp: the add-on's Copilot."""
+    from gnochi_core.synth.contacts import region_faces, surface_distance
+
+    faces, reg = np.asarray(cp.body.faces), cp.regions
+    vc = cp.body.forward(pose_c.axis_angle, pose_c.transl).vertices
+    vr = cp.body.forward(pose_r.axis_angle, pose_r.transl).vertices
+    return float(surface_distance(vr[reg[r_region]], vc[faces[region_faces(faces, reg[c_region])]]))

@@ -17,16 +17,8 @@ import _scene as S
 
 bridge = S.reset()
 sess = importlib.import_module(ADDON + ".session")
-cond = S.build_rig("Mixamo", "mixamo", fbx_style=True, location=(0.3, -0.2, 0.0))
+cond = S.posed_mixamo()
 P = "mixamorig:"
-S.pose_rig(cond, {
-    P + "LeftArm": ((0, 0, 1), -0.9), P + "RightArm": ((0, 0, 1), 0.7),
-    P + "LeftForeArm": ((1, 0, 0), 0.6), P + "Spine1": ((1, 0, 0), 0.15),
-    P + "Hips": ((0, 1, 0), 0.3),
-}, key_frames=(1, 10))
-bpy.context.scene.frame_set(5)
-bpy.context.view_layer.objects.active = cond
-cond.select_set(True)
 before = S.snapshot(cond)
 """
 
@@ -38,8 +30,8 @@ def test_generate_slider_keyframe_undo(installed_user_dir, tmp_path, d_weights):
 wm = bpy.context.window_manager
 session, settings = wm.gnochi, bpy.context.scene.gnochi
 session.samples, session.seed = 4, 3
-# The slider is tested on the decoder's latent path: with the exact refine on, its two ends
-# are the refined candidates, one refine away from the decodes next to them (docs/results.md)
+# Here the slider runs on the decoder's own latent path (refine off);
+# test_slider_carries_the_refine runs it with the refine on
 session.exact_refine = False
 assert bpy.ops.gnochi.generate_reaction.poll()
 bpy.ops.ed.undo_push(message="before generate")
@@ -161,6 +153,52 @@ assert S.snapshot(cond) == before, "undo did not restore the conditioning"
     )
     print(res)
     assert res["distance_m"] < 1.5
+
+
+def test_slider_carries_the_refine(installed_user_dir, tmp_path, d_weights):
+    """With the exact refine on (the default), the slider's ends are the refined candidates and
+    the steps next to them are no larger than the steps between: the refine's change is carried
+    along the slider instead of arriving in its last 1/50."""
+    res = run_bpy(
+        SETUP
+        + r"""
+wm = bpy.context.window_manager
+session, settings = wm.gnochi, bpy.context.scene.gnochi
+session.samples, session.seed = 4, 3
+assert session.exact_refine
+assert bpy.ops.gnochi.generate_reaction() == {"FINISHED"}
+assert all(c.refined for c in session.candidates)
+reaction = settings.reaction
+mapped = [j for j in ("pelvis", "left_shoulder", "right_elbow", "spine2", "left_knee",
+                      "right_shoulder", "left_elbow", "neck")]
+session.candidate_a, session.candidate_b = 0, 1
+session.active_candidate = 0
+qa = S.rotations(reaction, mapped)
+session.active_candidate = 1
+qb = S.rotations(reaction, mapped)
+steps, prev = [], None
+for t in np.linspace(0.0, 1.0, 51):
+    session.blend_t = float(t)
+    q = S.rotations(reaction, mapped)
+    if prev is not None:
+        steps.append(float(S.quat_angle(q, prev).max()))
+    if t == 0.0:
+        RESULT["t0_err"] = float(S.quat_angle(q, qa).max())
+    prev = q
+RESULT["t1_err"] = float(S.quat_angle(prev, qb).max())
+RESULT["steps"] = steps
+assert S.snapshot(cond) == before
+""",
+        Path(installed_user_dir["user_dir"]),
+        tmp_path,
+        env={"GNOCHI_WEIGHTS": str(d_weights)},
+    )
+    steps = res["steps"]
+    assert res["t0_err"] < 1e-6 and res["t1_err"] < 1e-6, res
+    inner = max(steps[1:-1])
+    assert max(steps[0], steps[-1]) <= inner + 0.01, steps
+    assert max(steps) < 0.15, steps
+    print({"end_steps_rad": (steps[0], steps[-1]), "max_inner_step_rad": inner})
 
 
 def test_undo_restores_an_existing_reaction_pose(installed_user_dir, tmp_path):
