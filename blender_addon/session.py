@@ -231,7 +231,7 @@ def on_blend_changed(session, context) -> None:
     except (ValueError, FileNotFoundError) as e:
         session.status = str(e)
         return
-    _state["shown"] = ("live", pose)
+    _state["shown"] = ("live", {"pose": pose, "label": label})
     _set_readout(session, f"{a.index} -> {b.index}, t = {t:.3f}", None)
     session.shown_touch = "not refined between candidates" if a.touch_target else ""
     _schedule()
@@ -252,7 +252,9 @@ def measure_shown(context) -> bool:
         _set_readout(session, session.shown, _candidate_readout(session, what))
     else:
         _set_readout(
-            session, session.shown, bridge.copilot().measure(unpack_pose(session.pose_c_hex), what)
+            session,
+            session.shown,
+            bridge.copilot().measure(unpack_pose(session.pose_c_hex), what["pose"]),
         )
     return True
 

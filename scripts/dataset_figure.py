@@ -29,6 +29,7 @@ from gnochi_core.dataset.augment import (
     noise_axis_angle,
     screen_exact,
 )
+from gnochi_core.dataset.label_hold import contact_hold
 from gnochi_core.dataset.plan import default_stages
 from gnochi_core.dataset.presets import BuildConfig
 from gnochi_core.io.dataset_folder import load_dataset
@@ -67,11 +68,15 @@ def main(argv=None) -> int:
             print(f"no base pair of archetype {arch!r} in {args.data}; skipped", file=sys.stderr)
             continue
         base = ds.pair(int(idx[0]))
+        hold = None  # the build's hold: no noise on the joints that carry the label's contacts
+        if config.hold_contacts:
+            hold = contact_hold(body, base.a, base.b, arch)[0][..., None]
         for seed in range(args.tries):
             rng = np.random.default_rng([seed, int(idx[0])])
-            noisy = apply_noise(
-                np.stack([base.a.axis_angle, base.b.axis_angle]), noise_axis_angle(rng, table, (2,))
-            )
+            noise = noise_axis_angle(rng, table, (2,))
+            if hold is not None:
+                noise = np.where(hold, 0.0, noise)
+            noisy = apply_noise(np.stack([base.a.axis_angle, base.b.axis_angle]), noise)
             if stages.project is not None:
                 noisy = np.stack([stages.project(p) for p in noisy])
             a, b = Pose(noisy[0], base.a.transl), Pose(noisy[1], base.b.transl)

@@ -158,15 +158,23 @@ z = slerp(sess.unpack(a.z_hex, (-1,)), sess.unpack(b.z_hex, (-1,)), 0.5)
 _, tr_a = cp.decode_poses(pose_c, z, labels=a.interaction)
 _, tr_b = cp.decode_poses(pose_c, z, labels=b.interaction)
 assert np.abs(tr_a - tr_b).max() > 0.1  # the labels place R apart: the check below tells them
+# each end's offset from its own plain decode, which the slider carries along (nonzero for a
+# candidate relabelled above)
+offset = []
+for c in (a, b):
+    _, tr_c = cp.decode_poses(pose_c, sess.unpack(c.z_hex, (-1,)), fix=session.fix_collisions,
+                              labels=c.interaction)
+    offset.append(sess.unpack_pose(c.pose_hex).transl - tr_c[0])
 for t in (0.25, 0.5, 0.75):
     session.blend_t = t
     label = a.interaction if t <= 0.5 else b.interaction
-    assert sess._state["shown"][1][2] == label, (sess._state["shown"][1][2], label)
+    assert sess._state["shown"][1]["label"] == label, (sess._state["shown"][1]["label"], label)
     z = slerp(sess.unpack(a.z_hex, (-1,)), sess.unpack(b.z_hex, (-1,)), t)
     aa, tr = cp.decode_poses(pose_c, z, fix=session.fix_collisions, labels=label)
+    want = tr[0] + (1 - t) * offset[0] + t * offset[1]
     dg = bpy.context.evaluated_depsgraph_get()
     pr, _ = bridge.read_pose(settings.reaction, dg, ground_scale=session.ground_scale)
-    assert np.abs(pr.transl - tr[0]).max() < 0.01, (pr.transl, tr[0])
+    assert np.abs(pr.transl - want).max() < 0.01, (pr.transl, want)
 assert sess.measure_shown(bpy.context)
 RESULT["pair_labels"] = [a.interaction, b.interaction]
 assert S.snapshot(cond) == before

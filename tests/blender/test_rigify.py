@@ -119,10 +119,19 @@ RESULT["show_candidate_ms"] = 1e3 * (time.perf_counter() - t0)
 check(sess.unpack_pose(session.candidates[2].pose_hex), "candidate2")
 session.candidate_a, session.candidate_b = 0, 2
 session.blend_t = 0.4
+# the slider's pose: the live decode with the candidates' refine changes carried along
+from gnochi_core.copilot.carry import carry_corrections, refine_correction
 cp = bridge.copilot()
-z = cp.interpolate(sess.unpack(session.candidates[0].z_hex, (-1,)),
-                   sess.unpack(session.candidates[2].z_hex, (-1,)), 0.4)
-aa, tr = cp.decode_poses(sess.unpack_pose(session.pose_c_hex), z, fix=session.fix_collisions)
+pose_c = sess.unpack_pose(session.pose_c_hex)
+zs = [sess.unpack(session.candidates[i].z_hex, (-1,)) for i in (0, 2)]
+z = cp.interpolate(zs[0], zs[1], 0.4)
+aa, tr = cp.decode_poses(pose_c, np.stack([z] + zs), fix=session.fix_collisions)
+corr = []
+for k, i in ((1, 0), (2, 2)):
+    stored = sess.unpack_pose(session.candidates[i].pose_hex)
+    corr.append(refine_correction(aa[k], tr[k], stored.axis_angle, stored.transl))
+aa, tr = carry_corrections(aa[0], tr[0], corr[0], corr[1], 0.4)
+aa, tr = aa[None], tr[None]
 check(Pose(aa[0], tr[0]), "slider")
 assert S.snapshot(cond) == cond_before
 
