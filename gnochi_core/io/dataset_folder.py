@@ -83,8 +83,9 @@ def write_shard(path: str | Path, arrays: dict) -> dict:
     for k in SHARD_KEYS:
         if k not in arrays and k not in _DEFAULTS:
             raise ValueError(f"shard {path.name}: missing array {k!r}")
-        a = np.asarray(arrays[k]) if k in arrays else None
-        if a is None:
+        if k in arrays:
+            a = np.asarray(arrays[k])
+        else:
             a = np.full(len(np.asarray(arrays[SHARD_KEYS[0]])), _DEFAULTS[k])
         if n is None:
             n = a.shape[0]
@@ -92,12 +93,10 @@ def write_shard(path: str | Path, arrays: dict) -> dict:
             raise ValueError(f"shard {path.name}: {k} must be {(n,) + _SHAPES[k]}, got {a.shape}")
         if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
             raise ValueError(f"shard {path.name}: {k} contains NaN or inf")
-        if k == "label_realized":
-            if a.dtype != bool:
-                raise ValueError(f"shard {path.name}: {k} must be bool, got {a.dtype}")
-            clean[k] = a
-        else:
-            clean[k] = a.astype(np.int32) if k in ("group", "variant") else a.astype(np.float64)
+        want = _DTYPES.get(k, np.float64)
+        if want is bool and a.dtype != bool:
+            raise ValueError(f"shard {path.name}: {k} must be bool, got {a.dtype}")
+        clean[k] = a.astype(want)
     atomic_write_npz(path, **clean)
     return {"file": path.name, "pairs": int(n), "sha256": file_sha256(path)}
 

@@ -20,6 +20,8 @@ sess = importlib.import_module(ADDON + ".session")
 cond = S.posed_mixamo()
 P = "mixamorig:"
 before = S.snapshot(cond)
+wm = bpy.context.window_manager
+session, settings = wm.gnochi, bpy.context.scene.gnochi
 """
 
 
@@ -27,8 +29,6 @@ def test_generate_slider_keyframe_undo(installed_user_dir, tmp_path, d_weights):
     res = run_bpy(
         SETUP
         + r"""
-wm = bpy.context.window_manager
-session, settings = wm.gnochi, bpy.context.scene.gnochi
 session.samples, session.seed = 4, 3
 # Here the slider runs on the decoder's own latent path (refine off);
 # test_slider_carries_the_refine runs it with the refine on
@@ -162,8 +162,6 @@ def test_slider_carries_the_refine(installed_user_dir, tmp_path, d_weights):
     res = run_bpy(
         SETUP
         + r"""
-wm = bpy.context.window_manager
-session, settings = wm.gnochi, bpy.context.scene.gnochi
 session.samples, session.seed = 4, 3
 assert session.exact_refine
 assert bpy.ops.gnochi.generate_reaction() == {"FINISHED"}
